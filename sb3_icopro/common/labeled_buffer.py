@@ -1,0 +1,268 @@
+"""The labeled buffer D_L: (observation, corrective action) pairs that are never evicted.
+
+Each label remembers where it came from in the environment replay buffer, so the propagation phase can replace the
+pseudo-label a^TGT of a labeled transition by its stored label. When the replay buffer wraps around and overwrites
+that transition, the link is dropped but the label stays.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import pathlib
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.preprocessing import get_obs_shape
+from stable_baselines3.common.utils import get_device, obs_as_tensor
+from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_icopro.labelers.base import Observation, observation_length
+
+SCHEMA_VERSION = 1
+_META_KEY = "__meta__"
+_OBS_PREFIX = "observations"
+# Per-label integer fields, all of shape (capacity,).
+_FIELDS = ("actions", "agent_actions", "is_correction", "iteration", "segment", "step", "env_position", "env_index")
+
+
+class LabelBufferFullError(RuntimeError):
+    """The labeled buffer has no room for the new labels; nothing of the batch was stored."""
+
+
+class LabeledBuffer:
+    """Storage for labels: observations, corrective actions and where each came from.
+
+    :param capacity: the most labels it can hold (labels are never evicted)
+    :param observation_space: the policy's observation space
+    :param action_space: the discrete action space
+    :param device: where sampled tensors go
+    """
+
+    def __init__(
+        self,
+        capacity: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Discrete,
+        device: th.device | str = "auto",
+    ) -> None:
+        if capacity < 1:
+            raise ValueError(f"LabeledBuffer capacity must be >= 1, got {capacity}")
+        if not isinstance(action_space, spaces.Discrete):
+            raise TypeError(f"LabeledBuffer needs a Discrete action space, got {action_space}")
+        self.capacity = capacity
+        self.observation_space = observation_space
+        self.action_space = action_space
+        self.device = get_device(device)
+        self.size = 0
+        obs_shape = get_obs_shape(observation_space)
+        self.observations: Observation
+        if isinstance(observation_space, spaces.Dict):
+            self.observations = {
+                key: np.zeros((capacity, *shape), dtype=observation_space[key].dtype)  # type: ignore[misc]
+                for key, shape in obs_shape.items()  # type: ignore[union-attr]
+            }
+        else:
+            self.observations = np.zeros((capacity, *obs_shape), dtype=observation_space.dtype)  # type: ignore[misc]
+        for name in _FIELDS:
+            setattr(self, name, np.full(capacity, -1, dtype=np.int64))
+        self.env_links = np.full((0, 1), -1, dtype=np.int64)
+
+    # ----------------------------------------------------------------------------------------------- links to D_env
+    def attach_env_buffer(self, buffer_size: int, n_envs: int) -> None:
+        """Size the (position, env) -> label index table for an environment replay buffer.
+
+        Links of the stored labels are rebuilt from their recorded positions when those fit the new buffer.
+        """
+        self.env_links = np.full((buffer_size, n_envs), -1, dtype=np.int64)
+        for index in range(self.size):
+            pos, env = self.env_position[index], self.env_index[index]  # type: ignore[attr-defined]
+            if 0 <= pos < buffer_size and 0 <= env < n_envs:
+                self.env_links[pos, env] = index
+            else:
+                self.env_position[index] = -1  # type: ignore[attr-defined]
+
+    def detach_env_buffer(self) -> None:
+        """Forget every link into the environment buffer (its content is gone, e.g. after loading a model)."""
+        self.env_position[: self.size] = -1  # type: ignore[attr-defined]
+        self.env_links[:] = -1
+
+    def forget_env_position(self, position: int) -> None:
+        """The environment buffer is about to overwrite ``position``: drop links to it, keep the labels."""
+        if position >= len(self.env_links):
+            return
+        linked = self.env_links[position]
+        self.env_position[linked[linked >= 0]] = -1  # type: ignore[attr-defined]
+        self.env_links[position] = -1
+
+    def label_actions_at(self, positions: np.ndarray, env_indices: np.ndarray) -> np.ndarray:
+        """Stored label action of each (position, env) transition, -1 where it has none."""
+        links = self.env_links[positions, env_indices]
+        return np.where(links >= 0, self.actions[np.maximum(links, 0)], -1)  # type: ignore[attr-defined]
+
+    # ------------------------------------------------------------------------------------------------------ adding
+    def add(
+        self,
+        observations: Observation,
+        actions: np.ndarray,
+        agent_actions: np.ndarray | None = None,
+        is_correction: np.ndarray | None = None,
+        iteration: int = -1,
+        segment: int = -1,
+        steps: np.ndarray | None = None,
+        env_positions: np.ndarray | None = None,
+        env_index: int = -1,
+    ) -> np.ndarray:
+        """Append labels; all or nothing.
+
+        :param observations: (N, *obs_shape) labeled states, raw as the environment buffer stores them
+        :param actions: (N,) corrective actions
+        :param agent_actions: (N,) what the agent did there (-1 when unknown)
+        :param is_correction: (N,) True for a correction, False for an "all good" label
+        :param iteration: the iteration that produced them
+        :param segment: the segment index within the iteration
+        :param steps: (N,) step indices within the segment
+        :param env_positions: (N,) positions in the environment buffer (-1 when not from it)
+        :param env_index: which vectorised env played them
+        :return: the indices of the new labels
+        :raises LabelBufferFullError: when the labels do not fit
+        """
+        actions = np.asarray(actions, dtype=np.int64).reshape(-1)
+        n = len(actions)
+        if observation_length(observations) != n:
+            raise ValueError(f"{observation_length(observations)} observations for {n} actions")
+        if n and (actions.min() < 0 or actions.max() >= self.action_space.n):
+            raise ValueError(f"Label actions must lie in 0..{self.action_space.n - 1}, got {actions.tolist()}")
+        if self.size + n > self.capacity:
+            raise LabelBufferFullError(
+                f"The labeled buffer holds {self.size} of {self.capacity} labels and cannot take {n} more; "
+                "raise `labeled_buffer_size` (labels are never evicted)"
+            )
+        indices = np.arange(self.size, self.size + n)
+        if isinstance(self.observations, dict):
+            assert isinstance(observations, dict)
+            for key, array in self.observations.items():
+                array[indices] = np.asarray(observations[key]).reshape(n, *array.shape[1:])
+        else:
+            self.observations[indices] = np.asarray(observations).reshape(n, *self.observations.shape[1:])
+        default = np.full(n, -1, dtype=np.int64)
+        values = {
+            "actions": actions,
+            "agent_actions": default if agent_actions is None else agent_actions,
+            "is_correction": np.ones(n, dtype=np.int64) if is_correction is None else is_correction,
+            "iteration": np.full(n, iteration),
+            "segment": np.full(n, segment),
+            "step": np.arange(n) if steps is None else steps,
+            "env_position": default if env_positions is None else env_positions,
+            "env_index": np.full(n, env_index if env_positions is not None else -1),
+        }
+        for name, value in values.items():
+            getattr(self, name)[indices] = np.asarray(value, dtype=np.int64).reshape(-1)
+        self.size += n
+        if env_positions is not None and len(self.env_links):
+            self.env_links[np.asarray(env_positions), env_index] = indices
+        return indices
+
+    # ---------------------------------------------------------------------------------------------------- sampling
+    def __len__(self) -> int:
+        return self.size
+
+    def get(self, indices: np.ndarray, env: VecNormalize | None = None) -> tuple[th.Tensor | dict[str, th.Tensor], th.Tensor]:
+        """Observations (normalised like the replay buffer's) and label actions of ``indices``, as tensors."""
+        obs: Any
+        if isinstance(self.observations, dict):
+            obs = {key: array[indices] for key, array in self.observations.items()}
+        else:
+            obs = self.observations[indices]
+        if env is not None:
+            obs = env.normalize_obs(obs)
+        return obs_as_tensor(obs, self.device), th.as_tensor(self.actions[indices], device=self.device)  # type: ignore[attr-defined]
+
+    def sample(self, batch_size: int, env: VecNormalize | None = None) -> tuple[th.Tensor | dict[str, th.Tensor], th.Tensor]:
+        """A batch of labels drawn uniformly with replacement."""
+        if self.size == 0:
+            raise ValueError("Cannot sample from an empty labeled buffer")
+        return self.get(np.random.randint(0, self.size, size=batch_size), env)
+
+    def shuffled_batches(self, batch_size: int) -> Iterator[np.ndarray]:
+        """Index batches of one shuffled epoch over all labels."""
+        order = np.random.permutation(self.size)
+        for start in range(0, self.size, batch_size):
+            yield order[start : start + batch_size]
+
+    @property
+    def n_corrections(self) -> int:
+        return int(self.is_correction[: self.size].sum())  # type: ignore[attr-defined]
+
+    # -------------------------------------------------------------------------------------------------- persisting
+    def to_bytes(self) -> bytes:
+        """Serialise the labels as an ``.npz`` archive (no pickle)."""
+        arrays: dict[str, np.ndarray] = {name: getattr(self, name)[: self.size] for name in _FIELDS}
+        if isinstance(self.observations, dict):
+            for key, array in self.observations.items():
+                arrays[f"{_OBS_PREFIX}.{key}"] = array[: self.size]
+        else:
+            arrays[_OBS_PREFIX] = self.observations[: self.size]
+        meta = {"schema_version": SCHEMA_VERSION, "size": self.size, "capacity": self.capacity}
+        arrays[_META_KEY] = np.array(json.dumps(meta))
+        stream = io.BytesIO()
+        np.savez_compressed(stream, **arrays)
+        return stream.getvalue()
+
+    def save(self, path: str | pathlib.Path) -> None:
+        """Write the labels to ``path`` atomically (temporary file, fsync, rename)."""
+        path = pathlib.Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        with open(tmp, "wb") as file:
+            file.write(self.to_bytes())
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(tmp, path)
+
+    def load_bytes(self, data: bytes, source: str = "labels") -> None:
+        """Append the labels serialised by :meth:`to_bytes` (checked against this buffer's spaces first)."""
+        try:
+            with np.load(io.BytesIO(data), allow_pickle=False) as archive:
+                arrays = {name: archive[name] for name in archive.files}
+        except Exception as error:  # np.load raises several types for a damaged archive
+            raise ValueError(f"{source}: not a readable labeled-buffer archive ({error})") from error
+        if _META_KEY not in arrays:
+            raise ValueError(f"{source}: no metadata, not a labeled-buffer archive")
+        meta = json.loads(str(arrays[_META_KEY]))
+        if meta.get("schema_version") != SCHEMA_VERSION:
+            raise ValueError(f"{source}: schema version {meta.get('schema_version')}, expected {SCHEMA_VERSION}")
+        n = int(meta["size"])
+        missing = [name for name in _FIELDS if name not in arrays]
+        if missing:
+            raise ValueError(f"{source}: missing fields {missing}")
+        if isinstance(self.observations, dict):
+            obs: Observation = {key: arrays.get(f"{_OBS_PREFIX}.{key}") for key in self.observations}  # type: ignore[misc]
+            expected = {key: array.shape[1:] for key, array in self.observations.items()}
+            got = {key: None if value is None else value.shape[1:] for key, value in obs.items()}  # type: ignore[union-attr]
+        else:
+            obs = arrays.get(_OBS_PREFIX)  # type: ignore[assignment]
+            expected, got = self.observations.shape[1:], None if obs is None else obs.shape[1:]  # type: ignore[union-attr]
+        if got != expected:
+            raise ValueError(f"{source}: observation shape {got} does not match this model's {expected}")
+        if self.size + n > self.capacity:
+            raise LabelBufferFullError(f"{source}: {n} labels do not fit ({self.size} of {self.capacity} used)")
+        indices = self.add(
+            obs,
+            arrays["actions"],
+            agent_actions=arrays["agent_actions"],
+            is_correction=arrays["is_correction"],
+        )
+        for name in ("iteration", "segment", "step", "env_position", "env_index"):
+            getattr(self, name)[indices] = arrays[name]
+
+    def load(self, path: str | pathlib.Path) -> None:
+        """Append the labels saved by :meth:`save`."""
+        path = pathlib.Path(path)
+        if not path.exists():
+            raise FileNotFoundError(f"No labeled buffer at {path}")
+        self.load_bytes(path.read_bytes(), source=str(path))

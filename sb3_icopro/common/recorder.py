@@ -1,0 +1,97 @@
+"""What the replay buffer does not keep but a labeler may look at: infos and frames of the current iteration.
+
+Only the newest iteration can be queried, so only its steps are kept; frames are stored zlib-compressed.
+"""
+
+from __future__ import annotations
+
+import zlib
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.vec_env import VecEnv
+
+# Large entries SB3 adds to infos that a labeler never needs.
+_DROPPED_INFO_KEYS = ("terminal_observation",)
+
+
+def action_names_of(env: VecEnv) -> list[str] | None:
+    """Human-readable action names: Atari's action meanings, highway-env's meta-action names, or None."""
+    for getter in (_atari_action_names, _highway_action_names):
+        try:
+            names = getter(env)
+        except Exception:  # an env without that API: try the next one
+            continue
+        if names:
+            return [str(name) for name in names]
+    return None
+
+
+def _atari_action_names(env: VecEnv) -> list[str]:
+    return env.env_method("get_action_meanings", indices=[0])[0]
+
+
+def _highway_action_names(env: VecEnv) -> list[str]:
+    action_type = env.get_attr("unwrapped", indices=[0])[0].action_type
+    actions = action_type.actions
+    return [actions[index] for index in sorted(actions)]
+
+
+class _CompressedFrame:
+    __slots__ = ("data", "dtype", "shape")
+
+    def __init__(self, frame: np.ndarray) -> None:
+        frame = np.ascontiguousarray(frame)
+        self.shape, self.dtype = frame.shape, frame.dtype
+        self.data = zlib.compress(frame.tobytes(), 1)
+
+    def decompress(self) -> np.ndarray:
+        return np.frombuffer(zlib.decompress(self.data), dtype=self.dtype).reshape(self.shape)
+
+
+class IterationRecorder:
+    """Infos (and, when asked for, rendered frames) of the current iteration, keyed by replay-buffer position.
+
+    :param record_frames: also keep a frame of each state (costs one ``render`` per step)
+    """
+
+    def __init__(self, record_frames: bool = False) -> None:
+        self.record_frames = record_frames
+        self._infos: dict[int, list[dict[str, Any]]] = {}
+        self._frames: dict[int, list[_CompressedFrame]] = {}
+        self._pending_frames: list[np.ndarray] | None = None
+
+    def start_iteration(self, env: VecEnv) -> None:
+        """Forget the previous iteration; capture the frames of the states the next step starts from."""
+        self._infos.clear()
+        self._frames.clear()
+        self._pending_frames = self._capture(env) if self.record_frames else None
+
+    def record_step(self, position: int, infos: list[dict[str, Any]], env: VecEnv) -> None:
+        """Keep the infos of the step stored at ``position`` and the frame of the state it started from."""
+        self._infos[position] = [{k: v for k, v in info.items() if k not in _DROPPED_INFO_KEYS} for info in infos]
+        if self.record_frames:
+            if self._pending_frames is not None:
+                self._frames[position] = [_CompressedFrame(frame) for frame in self._pending_frames]
+            # After an auto-reset the render shows the new episode's first state: the next step's start state.
+            self._pending_frames = self._capture(env)
+
+    def infos(self, positions: np.ndarray, env_index: int) -> list[dict[str, Any]]:
+        return [self._infos.get(int(pos), [{}] * (env_index + 1))[env_index] for pos in positions]
+
+    def frames(self, positions: np.ndarray, env_index: int) -> list[np.ndarray] | None:
+        if not self.record_frames:
+            return None
+        missing = [int(pos) for pos in positions if int(pos) not in self._frames]
+        if missing:
+            raise RuntimeError(f"No frames were recorded for buffer positions {missing[:5]}")
+        return [self._frames[int(pos)][env_index].decompress() for pos in positions]
+
+    @staticmethod
+    def _capture(env: VecEnv) -> list[np.ndarray]:
+        images = env.get_images()
+        if not images or any(image is None for image in images):
+            raise RuntimeError(
+                "The labeler needs frames but the environment renders none: create it with render_mode='rgb_array'"
+            )
+        return [np.asarray(image) for image in images]

@@ -1,0 +1,77 @@
+"""Reading given transitions out of SB3's replay buffers.
+
+SB3 samples random (position, env) pairs; ICoPro's propagation phase instead makes shuffled passes over chosen
+transitions and needs the 1-step and the n-step view of the *same* transitions. SB3's ``_get_samples`` picks the
+env column at random, so we hand it a one-env view of the buffer (numpy views, no copy): with a single env column
+the choice is forced and SB3's own code (including the n-step return of ``NStepReplayBuffer``) does the rest.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
+from stable_baselines3.common.type_aliases import DictReplayBufferSamples, ReplayBufferSamples
+from stable_baselines3.common.vec_env import VecNormalize
+
+_PER_ENV_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+
+
+def one_env_view(buffer: ReplayBuffer, env_index: int) -> ReplayBuffer:
+    """A shallow copy of ``buffer`` whose arrays are views of env column ``env_index`` only."""
+    if buffer.n_envs == 1:
+        return buffer
+    view = copy.copy(buffer)
+    view.n_envs = 1
+    for name in _PER_ENV_ARRAYS:
+        array = getattr(buffer, name, None)
+        if isinstance(array, dict):
+            setattr(view, name, {key: value[:, env_index : env_index + 1] for key, value in array.items()})
+        elif array is not None:
+            setattr(view, name, array[:, env_index : env_index + 1])
+    return view
+
+
+def _concatenate(parts: list[ReplayBufferSamples]) -> ReplayBufferSamples:
+    if len(parts) == 1:
+        return parts[0]
+    fields = []
+    for values in zip(*parts, strict=True):
+        if values[0] is None:
+            fields.append(None)
+        elif isinstance(values[0], dict):
+            fields.append({key: th.cat([value[key] for value in values]) for key in values[0]})
+        else:
+            fields.append(th.cat(values))
+    return type(parts[0])(*fields)
+
+
+def transitions_at(
+    buffer: ReplayBuffer,
+    positions: np.ndarray,
+    env_indices: np.ndarray,
+    env: VecNormalize | None = None,
+    n_step: bool = False,
+) -> ReplayBufferSamples:
+    """The transitions at (``positions``, ``env_indices``), in that order.
+
+    :param buffer: an SB3 replay buffer (plain, n-step or Dict)
+    :param positions: (N,) buffer positions
+    :param env_indices: (N,) env columns, sorted ascending (so the per-env parts concatenate in order)
+    :param env: VecNormalize wrapper to normalise with, as in SB3's sampling
+    :param n_step: the n-step return of an ``NStepReplayBuffer`` instead of the 1-step transition
+    """
+    if np.any(np.diff(env_indices) < 0):
+        raise ValueError("env_indices must be sorted ascending")
+    one_step = DictReplayBuffer._get_samples if isinstance(buffer, DictReplayBuffer) else ReplayBuffer._get_samples
+    parts = []
+    for env_index in np.unique(env_indices):
+        view = one_env_view(buffer, int(env_index))
+        chosen = positions[env_indices == env_index]
+        parts.append(view._get_samples(chosen, env) if n_step else one_step(view, chosen, env))  # type: ignore[arg-type]
+    return _concatenate(parts)  # type: ignore[arg-type]
+
+
+__all__ = ["DictReplayBufferSamples", "one_env_view", "transitions_at"]

@@ -1,0 +1,144 @@
+"""The labeler contract: queries (segments of the agent's own play) go out, corrections come back.
+
+Simulated labelers, recorded labels and people all implement :class:`Labeler`, so ICoPro cannot tell them apart.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+Observation = np.ndarray | dict[str, np.ndarray]
+
+
+def observation_length(observations: Observation) -> int:
+    """Number of states in a batch of observations (an array, or a dict of arrays sharing their first axis)."""
+    if isinstance(observations, dict):
+        return len(next(iter(observations.values())))
+    return len(observations)
+
+
+@dataclass(frozen=True)
+class Query:
+    """One segment of the agent's recent play, shown to a labeler.
+
+    :param observations: (T, *obs_shape) the states as the policy sees them (a dict of such arrays for Dict spaces)
+    :param actions: (T,) the actions the agent took
+    :param rewards: (T,) the proxy rewards it received
+    :param infos: T info dicts from the environment, one per step
+    :param iteration: the ICoPro iteration that produced the segment (1-based)
+    :param segment_index: index of the segment among this iteration's candidate segments
+    :param buffer_positions: (T,) positions of the steps in the environment replay buffer
+    :param env_index: which of the vectorised environments played the segment
+    :param frames: T RGB frames (H, W, 3) of the states, only when the labeler asked for them
+    :param action_names: human-readable name of each action, when the environment provides them
+    """
+
+    observations: Observation
+    actions: np.ndarray
+    rewards: np.ndarray
+    infos: Sequence[Mapping[str, Any]]
+    iteration: int
+    segment_index: int
+    buffer_positions: np.ndarray
+    env_index: int = 0
+    frames: Sequence[np.ndarray] | None = None
+    action_names: Sequence[str] | None = None
+
+    def __post_init__(self) -> None:
+        length = len(self.actions)
+        if length == 0:
+            raise ValueError("A query needs at least one step")
+        lengths = {
+            "observations": observation_length(self.observations),
+            "rewards": len(self.rewards),
+            "infos": len(self.infos),
+            "buffer_positions": len(self.buffer_positions),
+        }
+        if self.frames is not None:
+            lengths["frames"] = len(self.frames)
+        wrong = {name: n for name, n in lengths.items() if n != length}
+        if wrong:
+            raise ValueError(f"Query fields must all have {length} steps (len(actions)); got {wrong}")
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+    @property
+    def key(self) -> tuple[int, int]:
+        """(iteration, segment_index): identifies the query within a run."""
+        return (self.iteration, self.segment_index)
+
+
+@dataclass(frozen=True)
+class Correction:
+    """A labeler's answer to one query.
+
+    :param actions: step index within the segment -> corrective action. Empty means "all good": every state of the
+        segment is then labeled with the agent's own action.
+    """
+
+    actions: Mapping[int, int] = field(default_factory=dict)
+
+    @property
+    def all_good(self) -> bool:
+        return len(self.actions) == 0
+
+
+class InvalidCorrectionError(ValueError):
+    """A labeler's answers break the contract; nothing of the batch was stored."""
+
+
+class Labeler(ABC):
+    """A source of corrective actions.
+
+    Subclasses implement :meth:`label`. Set ``needs_frames = True`` when the labeler looks at rendered frames
+    (a person does; simulated labelers usually read observations or infos).
+    """
+
+    needs_frames: bool = False
+
+    @abstractmethod
+    def label(self, queries: Sequence[Query]) -> list[Correction]:
+        """Answer each query.
+
+        :param queries: the segments to look at
+        :return: one :class:`Correction` per query, in the same order
+        """
+
+    @property
+    def name(self) -> str:
+        """A short name for logs and the label store."""
+        return type(self).__name__
+
+
+def validate_corrections(queries: Sequence[Query], corrections: Sequence[Correction], n_actions: int) -> None:
+    """Check a labeler's answers against the contract before anything is stored.
+
+    :param queries: the queries that were asked
+    :param corrections: the labeler's answers
+    :param n_actions: size of the discrete action space
+    :raises InvalidCorrectionError: naming the query and step at fault
+    """
+    if not isinstance(corrections, Sequence) or len(corrections) != len(queries):
+        got = len(corrections) if isinstance(corrections, Sequence) else type(corrections).__name__
+        raise InvalidCorrectionError(f"The labeler must return one Correction per query: {len(queries)} asked, got {got}")
+    for query, correction in zip(queries, corrections, strict=True):
+        where = f"query (iteration {query.iteration}, segment {query.segment_index})"
+        if not isinstance(correction, Correction):
+            raise InvalidCorrectionError(f"Answer to {where} is a {type(correction).__name__}, not a Correction")
+        for step, action in correction.actions.items():
+            if isinstance(step, bool) or not isinstance(step, int | np.integer):
+                raise InvalidCorrectionError(f"{where}: step index {step!r} is not an integer")
+            if not 0 <= step < len(query):
+                raise InvalidCorrectionError(f"{where}: step {step} is outside the segment (length {len(query)})")
+            if isinstance(action, bool) or not isinstance(action, int | np.integer):
+                raise InvalidCorrectionError(f"{where}, step {step}: action {action!r} is not an integer")
+            if not 0 <= action < n_actions:
+                raise InvalidCorrectionError(
+                    f"{where}, step {step}: action {action} is outside the action space (0..{n_actions - 1})"
+                )
