@@ -33,7 +33,7 @@ from sb3_icopro.common.losses import large_margin_loss, td_loss, td_targets
 from sb3_icopro.common.recorder import IterationRecorder, action_names_of
 from sb3_icopro.common.replay import transitions_at
 from sb3_icopro.common.segments import Segment, cut_segments
-from sb3_icopro.labelers.base import Correction, Labeler, Query, validate_corrections
+from sb3_icopro.labelers.base import Correction, Labeler, LabelSink, Query, validate_corrections
 
 SelfICoPro = TypeVar("SelfICoPro", bound="ICoPro")
 
@@ -53,6 +53,8 @@ class ICoPro(DQN):
     :param policy: the policy model (``MlpPolicy``, ``CnnPolicy``, ``MultiInputPolicy``)
     :param env: the environment; its reward is the proxy reward the agent sees
     :param labeler: where corrections come from (also settable by :class:`~sb3_icopro.LabelerCallback`)
+    :param label_store: where every answer is persisted (before it is used); e.g. a
+        :class:`~sb3_icopro.labelers.store.LabelStore`. Never pickled with the model: pass it again on load
     :param learning_rate: Adam learning rate of the propagation phase (reference 1e-4)
     :param buffer_size: environment replay buffer size, in transitions
     :param learning_starts: env steps of uniformly random actions before the policy acts; training (and querying)
@@ -115,6 +117,7 @@ class ICoPro(DQN):
         policy: str | type[DQNPolicy],
         env: GymEnv | str,
         labeler: Labeler | None = None,
+        label_store: LabelSink | None = None,
         learning_rate: float | Schedule = 1e-4,
         buffer_size: int = 100_000,
         learning_starts: int = 0,
@@ -187,6 +190,7 @@ class ICoPro(DQN):
             _init_setup_model=False,
         )
         self.labeler = labeler
+        self.label_store = label_store
         self.steps_per_iteration = steps_per_iteration
         self.segment_length = segment_length
         self.queries_per_iteration = queries_per_iteration
@@ -338,6 +342,8 @@ class ICoPro(DQN):
             return 0
         corrections = self.labeler.label(queries)
         validate_corrections(queries, corrections, int(self.action_space.n))  # type: ignore[attr-defined]
+        if self.label_store is not None:
+            self.label_store.record(queries, corrections, labeler_name=self.labeler.name)
         added = self.store_corrections(queries, corrections)
         self.logger.record("labels/total", len(self.labeled_buffer))
         self.logger.record("labels/this_iteration", added)
@@ -570,7 +576,7 @@ class ICoPro(DQN):
     # ------------------------------------------------------------------------------------------ saving, loading
     def _excluded_save_params(self) -> list[str]:
         # The labeler is never pickled; labels are saved as .npz beside SB3's entries.
-        return [*super()._excluded_save_params(), "labeler", "labeled_buffer", "_recorder"]
+        return [*super()._excluded_save_params(), "labeler", "label_store", "labeled_buffer", "_recorder"]
 
     def save(
         self,

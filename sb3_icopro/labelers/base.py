@@ -8,7 +8,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -114,6 +114,13 @@ class Labeler(ABC):
     def name(self) -> str:
         """A short name for logs and the label store."""
         return type(self).__name__
+
+
+class LabelSink(Protocol):
+    """Where answers are persisted before the algorithm uses them (see :mod:`sb3_icopro.labelers.store`)."""
+
+    def record(self, queries: Sequence[Query], corrections: Sequence[Correction], labeler_name: str) -> None:
+        """Durably store the validated answers to ``queries``; return only once they are safe."""
 
 
 def validate_corrections(queries: Sequence[Query], corrections: Sequence[Correction], n_actions: int) -> None:
