@@ -12,7 +12,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3 import DQN
-from stable_baselines3.common.buffers import NStepReplayBuffer, ReplayBuffer
+from stable_baselines3.common.buffers import DictReplayBuffer, NStepReplayBuffer, ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import (
@@ -263,6 +263,9 @@ class ICoPro(DQN):
 
     def _setup_model(self) -> None:
         self._check_hyperparameters()
+        if self.replay_buffer_class in (ReplayBuffer, NStepReplayBuffer, DictReplayBuffer):
+            # SB3's own choice, restored by load(): let SB3 choose again from n_steps and the spaces.
+            self.replay_buffer_class = None
         self.train_freq = TrainFreq(self.steps_per_iteration // self.n_envs, TrainFrequencyUnit.STEP)
         super()._setup_model()
         assert self.replay_buffer is not None
@@ -349,6 +352,7 @@ class ICoPro(DQN):
         self.logger.record("labels/this_iteration", added)
         self.logger.record("labels/corrections", self.labeled_buffer.n_corrections)
         self.logger.record("labels/all_good_segments", sum(correction.all_good for correction in corrections))
+        self.logger.record("labels/skipped_segments", sum(correction.skipped for correction in corrections))
         return added
 
     @property
@@ -404,12 +408,14 @@ class ICoPro(DQN):
         """Put validated answers into the labeled buffer, all or nothing.
 
         A correction labels the chosen states with the corrective action; "all good" labels every state of the
-        segment with the agent's own action.
+        segment with the agent's own action; a skipped answer adds nothing.
 
         :return: the number of labels added
         """
         batches = []
         for query, correction in zip(queries, corrections, strict=True):
+            if correction.skipped:
+                continue
             if correction.all_good:
                 steps = np.arange(len(query))
                 label_actions = query.actions.copy()

@@ -80,13 +80,19 @@ class Correction:
 
     :param actions: step index within the segment -> corrective action. Empty means "all good": every state of the
         segment is then labeled with the agent's own action.
+    :param skipped: the labeler gave no answer (budget spent, query not looked at): the query adds no label
     """
 
     actions: Mapping[int, int] = field(default_factory=dict)
+    skipped: bool = False
+
+    def __post_init__(self) -> None:
+        if self.skipped and self.actions:
+            raise ValueError("A skipped Correction cannot carry corrective actions")
 
     @property
     def all_good(self) -> bool:
-        return len(self.actions) == 0
+        return not self.skipped and len(self.actions) == 0
 
 
 class InvalidCorrectionError(ValueError):
