@@ -12,6 +12,8 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.envs import FakeImageEnv, SimpleMultiObsEnv
 
 from sb3_icopro import ICoPro, LabelerCallback
+from sb3_icopro.common.corrective_dqn import PropagationBatch
+from sb3_icopro.common.replay import transitions_at
 from sb3_icopro.labelers import Correction, InvalidCorrectionError
 
 PHASE_KEYS = {
@@ -131,26 +133,30 @@ def test_finetune_reaches_the_target_accuracy(recording_logger):
     assert np.mean(predicted == labels) >= 0.95
 
 
+def batch_at(model, positions, envs):
+    order = np.argsort(envs, kind="stable")
+    positions, envs = positions[order], envs[order]
+    return PropagationBatch(transitions_at(model.replay_buffer, positions, envs), positions, envs)
+
+
 def test_pseudo_labels_use_the_stored_label_not_the_target_network():
     model = make_model(queries_per_iteration=4, use_finetune=False)
     model.learn(200)
     labels = model.labeled_buffer
     linked = np.flatnonzero(labels.env_position[: len(labels)] >= 0)
     assert len(linked) == 4
-    positions, envs = labels.env_position[linked], labels.env_index[linked]
-    obs = th.as_tensor(model.replay_buffer.observations[positions, envs])
+    batch = batch_at(model, labels.env_position[linked], labels.env_index[linked])
     with th.no_grad():
-        target_choice = model.q_net_target(obs).argmax(dim=1).numpy()
+        target_choice = model.q_net_target(batch.samples.observations).argmax(dim=1).numpy()
     # Make every stored label disagree with the target network: the override must follow the label.
-    labels.actions[linked] = 1 - target_choice
-    pseudo = model._pseudo_labels(obs, positions, envs).numpy()
-    np.testing.assert_array_equal(pseudo, 1 - target_choice)
+    for position, choice in zip(batch.positions, target_choice, strict=True):
+        labels.actions[labels.env_links[position, 0]] = 1 - choice
+    np.testing.assert_array_equal(model.pseudo_labels(batch).numpy(), 1 - target_choice)
     # An unlabeled transition keeps the target network's choice.
-    unlabeled = np.setdiff1d(np.arange(200), positions)[:5]
-    obs_u = th.as_tensor(model.replay_buffer.observations[unlabeled, 0])
+    unlabeled = batch_at(model, np.setdiff1d(np.arange(200), batch.positions)[:5], np.zeros(5, int))
     with th.no_grad():
-        expected = model.q_net_target(obs_u).argmax(dim=1).numpy()
-    np.testing.assert_array_equal(model._pseudo_labels(obs_u, unlabeled, np.zeros(5, int)).numpy(), expected)
+        expected = model.q_net_target(unlabeled.samples.observations).argmax(dim=1).numpy()
+    np.testing.assert_array_equal(model.pseudo_labels(unlabeled).numpy(), expected)
 
 
 def test_labels_lose_their_link_when_the_replay_buffer_wraps():

@@ -2,45 +2,18 @@
 
 from __future__ import annotations
 
-import io
-import pathlib
-import zipfile
-from collections.abc import Sequence
-from typing import Any, ClassVar, TypeVar
+from typing import Any
 
 import numpy as np
 import torch as th
-from gymnasium import spaces
-from stable_baselines3 import DQN
-from stable_baselines3.common.buffers import DictReplayBuffer, NStepReplayBuffer, ReplayBuffer
-from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import (
-    GymEnv,
-    MaybeCallback,
-    RolloutReturn,
-    Schedule,
-    TrainFreq,
-    TrainFrequencyUnit,
-)
-from stable_baselines3.common.utils import polyak_update
-from stable_baselines3.common.vec_env import VecEnv
-from stable_baselines3.dqn.policies import CnnPolicy, DQNPolicy, MlpPolicy, MultiInputPolicy
-from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
+from stable_baselines3.common.type_aliases import GymEnv
+from stable_baselines3.dqn.policies import DQNPolicy
 
-from sb3_icopro.common.labeled_buffer import LabelBufferFullError, LabeledBuffer
-from sb3_icopro.common.losses import large_margin_loss, td_loss, td_targets
-from sb3_icopro.common.recorder import IterationRecorder, action_names_of
-from sb3_icopro.common.replay import transitions_at
-from sb3_icopro.common.segments import Segment, cut_segments
-from sb3_icopro.labelers.base import Correction, Labeler, LabelSink, Query, validate_corrections
-
-SelfICoPro = TypeVar("SelfICoPro", bound="ICoPro")
-
-LABELED_BUFFER_ENTRY = "labeled_buffer.npz"
+from sb3_icopro.common.corrective_dqn import CorrectiveDQN, PropagationBatch
+from sb3_icopro.common.losses import large_margin_loss
 
 
-class ICoPro(DQN):
+class ICoPro(CorrectiveDQN):
     """ICoPro: a DQN that learns from a proxy reward and a labeler's corrective actions.
 
     Each iteration collects ``steps_per_iteration`` env steps, then ``train()`` runs the paper's phases in order:
@@ -49,46 +22,17 @@ class ICoPro(DQN):
     network's own greedy actions (pseudo-labels).
 
     Paper: https://arxiv.org/abs/2410.05782. Reference values below are those of the paper's code (C51 agent).
+    The iteration, query, buffer and DQN parameters are those of
+    :class:`~sb3_icopro.common.corrective_dqn.CorrectiveDQN` (``steps_per_iteration``, ``segment_length``,
+    ``queries_per_iteration``, ``max_labels``, ``propagation_recent_iterations``, ``n_steps``, ...).
 
     :param policy: the policy model (``MlpPolicy``, ``CnnPolicy``, ``MultiInputPolicy``)
     :param env: the environment; its reward is the proxy reward the agent sees
-    :param labeler: where corrections come from (also settable by :class:`~sb3_icopro.LabelerCallback`)
-    :param label_store: where every answer is persisted (before it is used); e.g. a
-        :class:`~sb3_icopro.labelers.store.LabelStore`. Never pickled with the model: pass it again on load
-    :param learning_rate: Adam learning rate of the propagation phase (reference 1e-4)
-    :param buffer_size: environment replay buffer size, in transitions
-    :param learning_starts: env steps of uniformly random actions before the policy acts; training (and querying)
-        starts with the first iteration that ends after them. 0 (default) queries after the first iteration
-    :param batch_size: minibatch size of both phases and of the label term (reference 128)
-    :param tau: coefficient of the once-per-iteration target update (1.0, a hard copy, as in the reference)
-    :param gamma: discount factor (reference 0.99)
-    :param train_freq: must be left ``None``: an iteration is ``steps_per_iteration`` steps
-    :param gradient_steps: propagation minibatches per iteration; -1 (default, reference) makes one shuffled pass
-        over the transitions of the last ``propagation_recent_iterations`` iterations; 0 is rejected
-    :param replay_buffer_class: SB3 replay buffer class; by default ``ReplayBuffer``, ``NStepReplayBuffer`` when
-        ``n_steps > 1``, ``DictReplayBuffer`` for Dict observations
-    :param replay_buffer_kwargs: keyword arguments of the replay buffer
-    :param optimize_memory_usage: SB3's memory-saving replay buffer (only with ``n_steps=1``)
-    :param n_steps: n of the n-step TD term (reference 20); 1 keeps only the 1-step term
-    :param exploration_fraction: fraction of training over which epsilon goes from initial to final
-    :param exploration_initial_eps: initial epsilon (reference: 0.001 throughout)
-    :param exploration_final_eps: final epsilon (reference 0.001)
-    :param max_grad_norm: gradient-norm clip of both phases (reference 50)
-    :param steps_per_iteration: env steps collected per iteration, all envs together (reference: Atari 5000,
-        highway 1000); must be a multiple of the number of envs
-    :param segment_length: T, steps per query segment (reference: Atari 25, highway 10)
-    :param queries_per_iteration: N_q, segments shown to the labeler per iteration (reference: Atari 20,
-        highway 10); 0 trains from the labels already held
-    :param max_labels: label budget: once the labeled buffer holds this many labels from queries, no more queries
-        are made (the last batch is kept whole, so it may overshoot); ``None`` for no budget
-    :param labeled_buffer_size: capacity of the labeled buffer (labels are never evicted)
     :param use_finetune: run the finetune phase (False: the "without finetune" ablation)
     :param finetune_target_accuracy: the finetune phase stops once training accuracy on the labels reaches this
         (reference 0.98)
     :param finetune_max_epochs: ... or after this many epochs over the labels (reference 6000)
     :param finetune_learning_rate: Adam learning rate of the finetune phase, state reset each phase (ref. 1e-4)
-    :param propagation_recent_iterations: the propagation phase uses the transitions of this many most recent
-        iterations (reference: Atari 64, highway 100)
     :param label_weight: w_L, weight of the margin loss on labels in the propagation phase (reference 0.5)
     :param pseudo_label_weight: w_T, weight of the margin loss on pseudo-labels (reference 0.5)
     :param use_pseudo_labels: include the pseudo-label term (False: the "without a^TGT" ablation)
@@ -96,356 +40,59 @@ class ICoPro(DQN):
     :param margin: the large-margin gap, in units of Q. The reference uses 0.05 on C51's [-10, 10] support
         (0.25% of the value range); with expected Q and rewards in [-1, 1], values span about +-1/(1-gamma) = +-100,
         so 0.5 keeps that proportion
-    :param stats_window_size: window for rollout statistics
-    :param tensorboard_log: TensorBoard log folder
-    :param policy_kwargs: policy keyword arguments
-    :param verbose: verbosity level
-    :param seed: random seed
-    :param device: ``cpu``, ``cuda`` or ``auto``
     :param _init_setup_model: build the networks now
+    :param kwargs: the parameters of :class:`~sb3_icopro.common.corrective_dqn.CorrectiveDQN`
     """
-
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
-        "MlpPolicy": MlpPolicy,
-        "CnnPolicy": CnnPolicy,
-        "MultiInputPolicy": MultiInputPolicy,
-    }
-    labeled_buffer: LabeledBuffer
 
     def __init__(
         self,
         policy: str | type[DQNPolicy],
         env: GymEnv | str,
-        labeler: Labeler | None = None,
-        label_store: LabelSink | None = None,
-        learning_rate: float | Schedule = 1e-4,
-        buffer_size: int = 100_000,
-        learning_starts: int = 0,
-        batch_size: int = 128,
-        tau: float = 1.0,
-        gamma: float = 0.99,
-        train_freq: int | tuple[int, str] | None = None,
-        gradient_steps: int = -1,
-        replay_buffer_class: type[ReplayBuffer] | None = None,
-        replay_buffer_kwargs: dict[str, Any] | None = None,
-        optimize_memory_usage: bool = False,
-        n_steps: int = 20,
-        exploration_fraction: float = 0.1,
-        exploration_initial_eps: float = 0.001,
-        exploration_final_eps: float = 0.001,
-        max_grad_norm: float = 50.0,
-        steps_per_iteration: int = 1000,
-        segment_length: int = 10,
-        queries_per_iteration: int = 10,
-        max_labels: int | None = None,
-        labeled_buffer_size: int = 100_000,
         use_finetune: bool = True,
         finetune_target_accuracy: float = 0.98,
         finetune_max_epochs: int = 6000,
         finetune_learning_rate: float = 1e-4,
-        propagation_recent_iterations: int = 100,
         label_weight: float = 0.5,
         pseudo_label_weight: float = 0.5,
         use_pseudo_labels: bool = True,
         use_td: bool = True,
         margin: float = 0.5,
-        stats_window_size: int = 100,
-        tensorboard_log: str | None = None,
-        policy_kwargs: dict[str, Any] | None = None,
-        verbose: int = 0,
-        seed: int | None = None,
-        device: th.device | str = "auto",
         _init_setup_model: bool = True,
+        **kwargs: Any,
     ) -> None:
-        if train_freq is not None:
-            raise ValueError(
-                "ICoPro trains once per iteration of `steps_per_iteration` env steps: "
-                f"set steps_per_iteration instead of train_freq (got train_freq={train_freq!r})"
-            )
-        super().__init__(
-            policy,
-            env,
-            learning_rate=learning_rate,
-            buffer_size=buffer_size,
-            learning_starts=learning_starts,
-            batch_size=batch_size,
-            tau=tau,
-            gamma=gamma,
-            train_freq=1,  # replaced by the iteration length in _setup_model, once n_envs is known
-            gradient_steps=gradient_steps,
-            replay_buffer_class=replay_buffer_class,
-            replay_buffer_kwargs=replay_buffer_kwargs,
-            optimize_memory_usage=optimize_memory_usage,
-            n_steps=n_steps,
-            exploration_fraction=exploration_fraction,
-            exploration_initial_eps=exploration_initial_eps,
-            exploration_final_eps=exploration_final_eps,
-            max_grad_norm=max_grad_norm,
-            stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log,
-            policy_kwargs=policy_kwargs,
-            verbose=verbose,
-            seed=seed,
-            device=device,
-            _init_setup_model=False,
-        )
-        self.labeler = labeler
-        self.label_store = label_store
-        self.steps_per_iteration = steps_per_iteration
-        self.segment_length = segment_length
-        self.queries_per_iteration = queries_per_iteration
-        self.max_labels = max_labels
-        self.labeled_buffer_size = labeled_buffer_size
+        super().__init__(policy, env, _init_setup_model=False, **kwargs)
         self.use_finetune = use_finetune
         self.finetune_target_accuracy = finetune_target_accuracy
         self.finetune_max_epochs = finetune_max_epochs
         self.finetune_learning_rate = finetune_learning_rate
-        self.propagation_recent_iterations = propagation_recent_iterations
         self.label_weight = label_weight
         self.pseudo_label_weight = pseudo_label_weight
         self.use_pseudo_labels = use_pseudo_labels
         self.use_td = use_td
         self.margin = margin
-        # Iterations whose train() has run, and labels obtained from queries (not those given up front).
-        self.iteration = 0
-        self.n_queried_labels = 0
         if _init_setup_model:
             self._setup_model()
 
-    # -------------------------------------------------------------------------------------------------- set-up
     def _check_hyperparameters(self) -> None:
-        n_envs = self.n_envs
-        checks = [
-            (self.steps_per_iteration >= 1, f"steps_per_iteration must be >= 1, got {self.steps_per_iteration}"),
-            (
-                self.steps_per_iteration % n_envs == 0,
-                f"steps_per_iteration ({self.steps_per_iteration}) must be a multiple of the number of envs ({n_envs})",
-            ),
-            (self.segment_length >= 1, f"segment_length must be >= 1, got {self.segment_length}"),
-            (
-                self.segment_length <= self.steps_per_iteration // n_envs,
-                f"segment_length ({self.segment_length}) is longer than an iteration's steps per env "
-                f"({self.steps_per_iteration // n_envs})",
-            ),
-            (self.queries_per_iteration >= 0, f"queries_per_iteration must be >= 0, got {self.queries_per_iteration}"),
-            (
-                self.gradient_steps == -1 or self.gradient_steps >= 1,
-                f"gradient_steps must be -1 (one pass over recent transitions) or >= 1, got {self.gradient_steps}",
-            ),
-            (
-                self.buffer_size // n_envs > self.steps_per_iteration // n_envs,
-                f"buffer_size ({self.buffer_size}) must exceed steps_per_iteration ({self.steps_per_iteration})",
-            ),
-            (self.n_steps >= 1, f"n_steps must be >= 1, got {self.n_steps}"),
-            (
-                not (isinstance(self.observation_space, spaces.Dict) and self.n_steps > 1),
-                "SB3 has no n-step replay buffer for Dict observations: use n_steps=1 with MultiInputPolicy",
-            ),
-            (self.propagation_recent_iterations >= 1, "propagation_recent_iterations must be >= 1"),
-            (0.0 < self.finetune_target_accuracy <= 1.0, "finetune_target_accuracy must lie in (0, 1]"),
-            (self.finetune_max_epochs >= 1, "finetune_max_epochs must be >= 1"),
-            (self.margin >= 0, f"margin must be >= 0, got {self.margin}"),
-            (self.max_labels is None or self.max_labels >= 0, "max_labels must be None or >= 0"),
-            (
-                self.replay_buffer_class is None or not issubclass(self.replay_buffer_class, HerReplayBuffer),
-                "ICoPro does not support HerReplayBuffer",
-            ),
-            (
-                self.n_steps == 1
-                or self.replay_buffer_class is None
-                or issubclass(self.replay_buffer_class, NStepReplayBuffer),
-                f"n_steps={self.n_steps} needs an NStepReplayBuffer, got {getattr(self.replay_buffer_class, '__name__', '')}",
-            ),
-        ]
-        for ok, message in checks:
-            if not ok:
-                raise ValueError(message)
+        super()._check_hyperparameters()
+        if not 0.0 < self.finetune_target_accuracy <= 1.0:
+            raise ValueError(f"finetune_target_accuracy must lie in (0, 1], got {self.finetune_target_accuracy}")
+        if self.finetune_max_epochs < 1:
+            raise ValueError(f"finetune_max_epochs must be >= 1, got {self.finetune_max_epochs}")
+        if self.margin < 0:
+            raise ValueError(f"margin must be >= 0, got {self.margin}")
+        if not (self.use_td or self.label_weight > 0 or (self.use_pseudo_labels and self.pseudo_label_weight > 0)):
+            raise ValueError("The propagation phase has no loss term: enable use_td, label_weight or pseudo-labels")
 
-    def _setup_model(self) -> None:
-        self._check_hyperparameters()
-        if self.replay_buffer_class in (ReplayBuffer, NStepReplayBuffer, DictReplayBuffer):
-            # SB3's own choice, restored by load(): let SB3 choose again from n_steps and the spaces.
-            self.replay_buffer_class = None
-        self.train_freq = TrainFreq(self.steps_per_iteration // self.n_envs, TrainFrequencyUnit.STEP)
-        super()._setup_model()
-        assert self.replay_buffer is not None
-        self.labeled_buffer = LabeledBuffer(
-            self.labeled_buffer_size,
-            self.observation_space,
-            self.action_space,
-            device=self.device,  # type: ignore[arg-type]
-        )
-        self.labeled_buffer.attach_env_buffer(self.replay_buffer.buffer_size, self.n_envs)
-        self._recorder = IterationRecorder(record_frames=False)
-
-    # ----------------------------------------------------------------------------------------------- collection
-    def _on_step(self) -> None:
-        # Unlike DQN, the target network is synchronised once per iteration, in train().
-        self._n_calls += 1
-        self.exploration_rate = self.exploration_schedule(self._current_progress_remaining)
-        self.logger.record("rollout/exploration_rate", self.exploration_rate)
-
-    def collect_rollouts(
-        self,
-        env: VecEnv,
-        callback: BaseCallback,
-        train_freq: TrainFreq,
-        replay_buffer: ReplayBuffer,
-        action_noise: Any = None,
-        learning_starts: int = 0,
-        log_interval: int | None = None,
-    ) -> RolloutReturn:
-        self._recorder.record_frames = bool(self.labeler is not None and self.labeler.needs_frames)
-        self._recorder.start_iteration(env)
-        return super().collect_rollouts(env, callback, train_freq, replay_buffer, action_noise, learning_starts, log_interval)
-
-    def _store_transition(
-        self,
-        replay_buffer: ReplayBuffer,
-        buffer_action: np.ndarray,
-        new_obs: np.ndarray | dict[str, np.ndarray],
-        reward: np.ndarray,
-        dones: np.ndarray,
-        infos: list[dict[str, Any]],
-    ) -> None:
-        # The slot is about to be overwritten: labels linked to its old transition lose the link, not the label.
-        self.labeled_buffer.forget_env_position(replay_buffer.pos)
-        self._recorder.record_step(replay_buffer.pos, infos, self.env)  # type: ignore[arg-type]
-        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
-
-    # --------------------------------------------------------------------------------------------------- train
     def train(self, gradient_steps: int, batch_size: int = 128) -> None:
         """One ICoPro iteration after collection: query, finetune, target sync, propagation."""
-        self.policy.set_training_mode(True)
-        self.iteration += 1
-        self.logger.record("train/iteration", self.iteration)
+        self.start_iteration()
         self.query_labels()
         if self.use_finetune:
             self.finetune_phase()
         self.sync_target_network()
         self.propagation_phase()
 
-    # 1. query ---------------------------------------------------------------------------------------------------
-    def query_labels(self) -> int:
-        """Show segments of the newest iteration to the labeler and store its answers.
-
-        :return: how many labels were added
-        """
-        self.logger.record("labels/total", len(self.labeled_buffer))
-        self.logger.record("labels/this_iteration", 0)
-        if self.queries_per_iteration == 0 or self.label_budget_spent:
-            return 0
-        if self.labeler is None:
-            raise RuntimeError(
-                "ICoPro has no labeler: pass labeler=..., use LabelerCallback(labeler), "
-                "or set queries_per_iteration=0 to train from the labels already held"
-            )
-        queries = self.make_queries(self._draw_segments())
-        if not queries:
-            return 0
-        corrections = self.labeler.label(queries)
-        validate_corrections(queries, corrections, int(self.action_space.n))  # type: ignore[attr-defined]
-        if self.label_store is not None:
-            self.label_store.record(queries, corrections, labeler_name=self.labeler.name)
-        added = self.store_corrections(queries, corrections)
-        self.logger.record("labels/total", len(self.labeled_buffer))
-        self.logger.record("labels/this_iteration", added)
-        self.logger.record("labels/corrections", self.labeled_buffer.n_corrections)
-        self.logger.record("labels/all_good_segments", sum(correction.all_good for correction in corrections))
-        self.logger.record("labels/skipped_segments", sum(correction.skipped for correction in corrections))
-        return added
-
-    @property
-    def label_budget_spent(self) -> bool:
-        return self.max_labels is not None and self.n_queried_labels >= self.max_labels
-
-    def _newest_positions(self) -> np.ndarray:
-        """Replay-buffer positions of the newest iteration, in time order."""
-        assert self.replay_buffer is not None and isinstance(self.train_freq, TrainFreq)
-        steps = self.train_freq.frequency
-        return (self.replay_buffer.pos - steps + np.arange(steps)) % self.replay_buffer.buffer_size
-
-    def _draw_segments(self) -> list[tuple[int, Segment]]:
-        """Draw ``queries_per_iteration`` of the newest iteration's segments, uniformly without replacement."""
-        assert self.replay_buffer is not None
-        positions = self._newest_positions()
-        segments = cut_segments(positions, self.replay_buffer.dones[positions], self.segment_length)
-        n_queries = min(self.queries_per_iteration, len(segments))
-        chosen = np.sort(np.random.choice(len(segments), size=n_queries, replace=False))
-        return [(int(index), segments[index]) for index in chosen]
-
-    def make_queries(self, segments: Sequence[tuple[int, Segment]]) -> list[Query]:
-        """Build the queries for (segment index, segment) pairs from the replay buffer and the recorder."""
-        assert self.replay_buffer is not None
-        buffer = self.replay_buffer
-        action_names = action_names_of(self.env) if self.env is not None else None
-        queries = []
-        for segment_index, segment in segments:
-            positions, env_index = segment.positions, segment.env_index
-            queries.append(
-                Query(
-                    observations=buffer._normalize_obs(self._raw_observations(positions, env_index), self._vec_normalize_env),
-                    actions=buffer.actions[positions, env_index, 0].astype(np.int64),
-                    rewards=buffer.rewards[positions, env_index].copy(),
-                    infos=self._recorder.infos(positions, env_index),
-                    iteration=self.iteration,
-                    segment_index=segment_index,
-                    buffer_positions=positions.copy(),
-                    env_index=env_index,
-                    frames=self._recorder.frames(positions, env_index),
-                    action_names=action_names,
-                )
-            )
-        return queries
-
-    def _raw_observations(self, positions: np.ndarray, env_index: int) -> np.ndarray | dict[str, np.ndarray]:
-        observations = self.replay_buffer.observations  # type: ignore[union-attr]
-        if isinstance(observations, dict):
-            return {key: value[positions, env_index].copy() for key, value in observations.items()}
-        return observations[positions, env_index].copy()
-
-    def store_corrections(self, queries: Sequence[Query], corrections: Sequence[Correction]) -> int:
-        """Put validated answers into the labeled buffer, all or nothing.
-
-        A correction labels the chosen states with the corrective action; "all good" labels every state of the
-        segment with the agent's own action; a skipped answer adds nothing.
-
-        :return: the number of labels added
-        """
-        batches = []
-        for query, correction in zip(queries, corrections, strict=True):
-            if correction.skipped:
-                continue
-            if correction.all_good:
-                steps = np.arange(len(query))
-                label_actions = query.actions.copy()
-            else:
-                steps = np.array(sorted(correction.actions), dtype=np.int64)
-                label_actions = np.array([correction.actions[int(step)] for step in steps], dtype=np.int64)
-            batches.append((query, correction, steps, label_actions))
-        n_new = sum(len(steps) for _, _, steps, _ in batches)
-        if len(self.labeled_buffer) + n_new > self.labeled_buffer.capacity:
-            raise LabelBufferFullError(
-                f"{n_new} new labels do not fit in the labeled buffer ({len(self.labeled_buffer)} of "
-                f"{self.labeled_buffer.capacity} used); raise labeled_buffer_size"
-            )
-        for query, correction, steps, label_actions in batches:
-            positions = query.buffer_positions[steps]
-            self.labeled_buffer.add(
-                self._raw_observations(positions, query.env_index),
-                label_actions,
-                agent_actions=query.actions[steps],
-                is_correction=np.full(len(steps), not correction.all_good),
-                iteration=query.iteration,
-                segment=query.segment_index,
-                steps=steps,
-                env_positions=positions,
-                env_index=query.env_index,
-            )
-        self.n_queried_labels += n_new
-        return n_new
-
-    # 2. finetune phase ----------------------------------------------------------------------------------------
     def finetune_phase(self) -> None:
         """Fit Q to the labels alone with the large-margin loss, until the training accuracy reaches the target."""
         labels = self.labeled_buffer
@@ -471,171 +118,30 @@ class ICoPro(DQN):
         self.logger.record("train/finetune_accuracy", accuracy)
         self.logger.record("train/finetune_epochs", epoch)
 
-    # 3. target sync -------------------------------------------------------------------------------------------
-    def sync_target_network(self) -> None:
-        """Copy Q into the target network (``tau=1`` is the reference's hard copy)."""
-        polyak_update(self.q_net.parameters(), self.q_net_target.parameters(), self.tau)
-        polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
-
-    # 4. propagation phase ---------------------------------------------------------------------------------------
-    def _recent_transitions(self) -> tuple[np.ndarray, np.ndarray]:
-        """(positions, env indices) of every transition of the last ``propagation_recent_iterations`` iterations."""
-        assert self.replay_buffer is not None and isinstance(self.train_freq, TrainFreq)
-        buffer = self.replay_buffer
-        stored = buffer.buffer_size if buffer.full else buffer.pos
-        # The slot at `pos` is the oldest once the buffer is full, and not a valid transition with optimize_memory.
-        count = min(self.propagation_recent_iterations * self.train_freq.frequency, stored, buffer.buffer_size - 1)
-        positions = (buffer.pos - count + np.arange(count)) % buffer.buffer_size
-        return np.repeat(positions, self.n_envs), np.tile(np.arange(self.n_envs), count)
-
-    def _propagation_batches(self) -> list[np.ndarray]:
-        """Index batches into the recent transitions: one shuffled pass, or ``gradient_steps`` batches."""
-        positions, _ = self._recent_transitions()
-        n_transitions = len(positions)
-        n_batches = -(-n_transitions // self.batch_size) if self.gradient_steps == -1 else self.gradient_steps
-        n_passes = -(-n_batches * self.batch_size // n_transitions)
-        order = np.concatenate([np.random.permutation(n_transitions) for _ in range(n_passes)])
-        return [order[i * self.batch_size : (i + 1) * self.batch_size] for i in range(n_batches)]
-
-    def propagation_phase(self) -> None:
-        """Gradient steps on TD (1-step and n-step) + w_L * margin(labels) + w_T * margin(pseudo-labels)."""
-        assert self.replay_buffer is not None
-        self._update_learning_rate(self.policy.optimizer)
-        positions, env_indices = self._recent_transitions()
-        logs: dict[str, list[float]] = {}
-        for batch in self._propagation_batches():
-            batch = batch[np.argsort(env_indices[batch], kind="stable")]
-            batch_positions, batch_envs = positions[batch], env_indices[batch]
-            one_step = transitions_at(self.replay_buffer, batch_positions, batch_envs, self._vec_normalize_env)
-            q_values = self.q_net(one_step.observations)
-            terms: dict[str, th.Tensor] = {}
-            if self.use_td:
-                terms.update(self._td_terms(q_values, one_step, batch_positions, batch_envs))
-            if self.label_weight > 0 and len(self.labeled_buffer) > 0:
-                label_obs, label_actions = self.labeled_buffer.sample(self.batch_size, self._vec_normalize_env)
-                terms["label_margin_loss"] = self.label_weight * large_margin_loss(
-                    self.q_net(label_obs), label_actions, self.margin
-                )
-            if self.use_pseudo_labels and self.pseudo_label_weight > 0:
-                pseudo_labels = self._pseudo_labels(one_step.observations, batch_positions, batch_envs)
-                terms["pseudo_label_margin_loss"] = self.pseudo_label_weight * large_margin_loss(
-                    q_values, pseudo_labels, self.margin
-                )
-            if not terms:
-                raise ValueError("The propagation phase has no loss term: enable use_td, labels or pseudo-labels")
-            loss = th.stack(list(terms.values())).sum()
-            self._gradient_step(self.policy.optimizer, loss)
-            for name, value in {**terms, "loss": loss}.items():
-                logs.setdefault(name, []).append(value.item())
-        self._n_updates += len(logs.get("loss", []))
-        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        for name, values in logs.items():
-            self.logger.record(f"train/{name}", float(np.mean(values)))
-
-    def _td_terms(
-        self, q_values: th.Tensor, one_step: Any, positions: np.ndarray, env_indices: np.ndarray
-    ) -> dict[str, th.Tensor]:
-        """1-step TD loss and, with ``n_steps > 1``, the n-step TD loss of SB3's n-step buffer, on the proxy reward."""
-        q_taken = q_values.gather(1, one_step.actions.long())
-        with th.no_grad():
-            target = td_targets(self.q_net_target(one_step.next_observations), one_step, self.gamma)
-        terms = {"td_loss": td_loss(q_taken, target)}
-        if self.n_steps > 1:
-            n_step = transitions_at(self.replay_buffer, positions, env_indices, self._vec_normalize_env, n_step=True)  # type: ignore[arg-type]
-            with th.no_grad():
-                n_step_target = td_targets(self.q_net_target(n_step.next_observations), n_step, self.gamma)
-            terms["td_n_step_loss"] = td_loss(q_taken, n_step_target)
+    def propagation_loss(self, batch: PropagationBatch) -> dict[str, th.Tensor]:
+        """TD (1-step and n-step) + w_L * margin(labels) + w_T * margin(pseudo-labels)."""
+        q_values = self.q_net(batch.samples.observations)
+        terms: dict[str, th.Tensor] = {}
+        if self.use_td:
+            terms.update(self.td_terms(batch, q_values))
+        if self.label_weight > 0 and len(self.labeled_buffer) > 0:
+            terms["label_margin_loss"] = self.label_weight * self.label_margin_loss()
+        if self.use_pseudo_labels and self.pseudo_label_weight > 0:
+            pseudo_labels = self.pseudo_labels(batch)
+            terms["pseudo_label_margin_loss"] = self.pseudo_label_weight * large_margin_loss(
+                q_values, pseudo_labels, self.margin
+            )
         return terms
 
-    def _pseudo_labels(self, observations: Any, positions: np.ndarray, env_indices: np.ndarray) -> th.Tensor:
+    def label_margin_loss(self) -> th.Tensor:
+        """The large-margin loss on ``batch_size`` labels drawn with replacement from the labeled buffer."""
+        observations, label_actions = self.labeled_buffer.sample(self.batch_size, self._vec_normalize_env)
+        return large_margin_loss(self.q_net(observations), label_actions, self.margin)
+
+    def pseudo_labels(self, batch: PropagationBatch) -> th.Tensor:
         """a^TGT = argmax_a Q_target(s, a); a labeled transition's stored label replaces it."""
         with th.no_grad():
-            pseudo_labels = self.q_net_target(observations).argmax(dim=1)
-        stored = th.as_tensor(self.labeled_buffer.label_actions_at(positions, env_indices), device=self.device)
-        return th.where(stored >= 0, stored, pseudo_labels)
-
-    def _gradient_step(self, optimizer: th.optim.Optimizer, loss: th.Tensor) -> None:
-        optimizer.zero_grad()
-        loss.backward()
-        th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
-        optimizer.step()
-
-    # -------------------------------------------------------------------------------------------------- learning
-    def learn(
-        self: SelfICoPro,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 4,
-        tb_log_name: str = "ICoPro",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfICoPro:
-        return super().learn(
-            total_timesteps=total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
-
-    # ------------------------------------------------------------------------------------------ saving, loading
-    def _excluded_save_params(self) -> list[str]:
-        # The labeler is never pickled; labels are saved as .npz beside SB3's entries.
-        return [*super()._excluded_save_params(), "labeler", "label_store", "labeled_buffer", "_recorder"]
-
-    def save(
-        self,
-        path: str | pathlib.Path | io.BufferedIOBase,
-        exclude: Any = None,
-        include: Any = None,
-    ) -> None:
-        """Save the model as SB3 does, plus the labeled buffer (``labeled_buffer.npz`` inside the zip)."""
-        super().save(path, exclude=exclude, include=include)
-        if isinstance(path, str | pathlib.Path):
-            path = pathlib.Path(path)
-            if path.suffix == "":
-                path = path.with_suffix(".zip")
-        else:
-            path.seek(0)
-        with zipfile.ZipFile(path, mode="a") as archive:
-            archive.writestr(LABELED_BUFFER_ENTRY, self.labeled_buffer.to_bytes())
-
-    @classmethod
-    def load(  # type: ignore[override]
-        cls: type[SelfICoPro],
-        path: str | pathlib.Path | io.BufferedIOBase,
-        env: GymEnv | None = None,
-        device: th.device | str = "auto",
-        custom_objects: dict[str, Any] | None = None,
-        print_system_info: bool = False,
-        force_reset: bool = True,
-        **kwargs: Any,
-    ) -> SelfICoPro:
-        """Load a model saved by :meth:`save`, labels included. Pass ``labeler=...`` to keep querying."""
-        model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
-        if isinstance(path, str | pathlib.Path):
-            path = pathlib.Path(path)
-            if not path.exists() and path.suffix == "":
-                path = path.with_suffix(".zip")
-        else:
-            path.seek(0)
-        with zipfile.ZipFile(path) as archive:
-            if LABELED_BUFFER_ENTRY in archive.namelist():
-                model.labeled_buffer.load_bytes(archive.read(LABELED_BUFFER_ENTRY), source=f"{path}:{LABELED_BUFFER_ENTRY}")
-        # The labels' links point into a replay buffer that was not loaded: load_replay_buffer() restores them.
-        return model
-
-    def save_labeled_buffer(self, path: str | pathlib.Path) -> None:
-        """Save the labels alone as ``.npz`` (atomic write, no pickle)."""
-        self.labeled_buffer.save(path)
-
-    def load_labeled_buffer(self, path: str | pathlib.Path) -> None:
-        """Append the labels of an ``.npz`` file saved by :meth:`save_labeled_buffer` to those held."""
-        self.labeled_buffer.load(path)
-
-    def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
-        """Load SB3's pickled replay buffer and relink the labels to their transitions in it."""
-        super().load_replay_buffer(path, truncate_last_traj)
-        assert self.replay_buffer is not None
-        self.labeled_buffer.attach_env_buffer(self.replay_buffer.buffer_size, self.n_envs)
+            pseudo_labels = self.q_net_target(batch.samples.observations).argmax(dim=1)
+        stored = self.labeled_buffer.label_actions_at(batch.positions, batch.env_indices)
+        stored_tensor = th.as_tensor(stored, device=self.device)
+        return th.where(stored_tensor >= 0, stored_tensor, pseudo_labels)
