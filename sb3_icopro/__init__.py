@@ -3,10 +3,25 @@
 import os
 
 from sb3_icopro.common.labeled_buffer import LabeledBuffer
+from sb3_icopro.dqfd import DQfD
 from sb3_icopro.icopro import ICoPro
 from sb3_icopro.labelers import Correction, Labeler, LabelerCallback, OracleLabeler, Query
+from sb3_icopro.pvp import PVP
+from sb3_icopro.rlif import RLIF
 
 with open(os.path.join(os.path.dirname(__file__), "version.txt")) as file_handler:
     __version__ = file_handler.read().strip()
 
-__all__ = ["Correction", "ICoPro", "LabeledBuffer", "Labeler", "LabelerCallback", "OracleLabeler", "Query", "__version__"]
+__all__ = [
+    "PVP",
+    "RLIF",
+    "Correction",
+    "DQfD",
+    "ICoPro",
+    "LabeledBuffer",
+    "Labeler",
+    "LabelerCallback",
+    "OracleLabeler",
+    "Query",
+    "__version__",
+]

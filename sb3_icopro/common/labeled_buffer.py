@@ -104,6 +104,11 @@ class LabeledBuffer:
         links = self.env_links[positions, env_indices]
         return np.where(links >= 0, self.actions[np.maximum(links, 0)], -1)  # type: ignore[attr-defined]
 
+    def corrected_at(self, positions: np.ndarray, env_indices: np.ndarray) -> np.ndarray:
+        """Whether each (position, env) transition carries a correction (not an "all good" label)."""
+        links = self.env_links[positions, env_indices]
+        return (links >= 0) & (self.is_correction[np.maximum(links, 0)] == 1)  # type: ignore[attr-defined]
+
     # ------------------------------------------------------------------------------------------------------ adding
     def add(
         self,
