@@ -32,7 +32,7 @@ def true_return(model: object, n_episodes: int, seed: int) -> tuple[float, float
     env = Monitor(gym.make(ENV_ID))
     env.reset(seed=seed + 1000)
     mean, std = evaluate_policy(model, env, n_eval_episodes=n_episodes, deterministic=True)  # type: ignore[arg-type]
-    return float(mean), float(std)
+    return float(mean), float(std)  # type: ignore[arg-type]
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -256,14 +256,14 @@ class CorrectiveDQN(DQN):
         if self.replay_buffer_class in (ReplayBuffer, NStepReplayBuffer, DictReplayBuffer):
             # SB3's own choice, restored by load(): let SB3 choose again from n_steps and the spaces.
             self.replay_buffer_class = None
-        self.train_freq = TrainFreq(self.steps_per_iteration // self.n_envs, TrainFrequencyUnit.STEP)
+        self.train_freq = TrainFreq(self.steps_per_iteration // self.n_envs, TrainFrequencyUnit.STEP)  # type: ignore[assignment]
         super()._setup_model()
         assert self.replay_buffer is not None
         self.labeled_buffer = LabeledBuffer(
             self.labeled_buffer_size,
             self.observation_space,
-            self.action_space,
-            device=self.device,  # type: ignore[arg-type]
+            self.action_space,  # type: ignore[arg-type]
+            device=self.device,
         )
         self.labeled_buffer.attach_env_buffer(self.replay_buffer.buffer_size, self.n_envs)
         self._recorder = IterationRecorder(record_frames=False)

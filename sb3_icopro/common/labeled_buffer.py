@@ -215,7 +215,7 @@ class LabeledBuffer:
         meta = {"schema_version": SCHEMA_VERSION, "size": self.size, "capacity": self.capacity}
         arrays[_META_KEY] = np.array(json.dumps(meta))
         stream = io.BytesIO()
-        np.savez_compressed(stream, **arrays)
+        np.savez_compressed(stream, **arrays)  # type: ignore[arg-type]
         return stream.getvalue()
 
     def save(self, path: str | pathlib.Path) -> None:
@@ -245,13 +245,16 @@ class LabeledBuffer:
         missing = [name for name in _FIELDS if name not in arrays]
         if missing:
             raise ValueError(f"{source}: missing fields {missing}")
+        obs: Any
+        expected: Any
+        got: Any
         if isinstance(self.observations, dict):
-            obs: Observation = {key: arrays.get(f"{_OBS_PREFIX}.{key}") for key in self.observations}  # type: ignore[misc]
+            obs = {key: arrays.get(f"{_OBS_PREFIX}.{key}") for key in self.observations}
             expected = {key: array.shape[1:] for key, array in self.observations.items()}
-            got = {key: None if value is None else value.shape[1:] for key, value in obs.items()}  # type: ignore[union-attr]
+            got = {key: None if value is None else value.shape[1:] for key, value in obs.items()}
         else:
-            obs = arrays.get(_OBS_PREFIX)  # type: ignore[assignment]
-            expected, got = self.observations.shape[1:], None if obs is None else obs.shape[1:]  # type: ignore[union-attr]
+            obs = arrays.get(_OBS_PREFIX)
+            expected, got = self.observations.shape[1:], None if obs is None else obs.shape[1:]
         if got != expected:
             raise ValueError(f"{source}: observation shape {got} does not match this model's {expected}")
         if self.size + n > self.capacity:

@@ -9,6 +9,7 @@ the choice is forced and SB3's own code (including the n-step return of ``NStepR
 from __future__ import annotations
 
 import copy
+from typing import Any
 
 import numpy as np
 import torch as th
@@ -37,7 +38,7 @@ def one_env_view(buffer: ReplayBuffer, env_index: int) -> ReplayBuffer:
 def _concatenate(parts: list[ReplayBufferSamples]) -> ReplayBufferSamples:
     if len(parts) == 1:
         return parts[0]
-    fields = []
+    fields: list[Any] = []
     for values in zip(*parts, strict=True):
         if values[0] is None:
             fields.append(None)
@@ -45,7 +46,7 @@ def _concatenate(parts: list[ReplayBufferSamples]) -> ReplayBufferSamples:
             fields.append({key: th.cat([value[key] for value in values]) for key in values[0]})
         else:
             fields.append(th.cat(values))
-    return type(parts[0])(*fields)
+    return type(parts[0])(*fields)  # type: ignore[arg-type]
 
 
 def transitions_at(

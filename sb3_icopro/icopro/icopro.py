@@ -102,7 +102,8 @@ class ICoPro(CorrectiveDQN):
         optimizer = self.policy.optimizer_class(  # type: ignore[call-arg]
             self.q_net.parameters(), lr=self.finetune_learning_rate, **self.policy.optimizer_kwargs
         )
-        accuracy, losses, epoch = 0.0, [], 0
+        accuracy, epoch = 0.0, 0
+        losses: list[float] = []
         while epoch < self.finetune_max_epochs and accuracy < self.finetune_target_accuracy:
             epoch += 1
             n_correct, losses = 0, []
