@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib
+import pathlib
 from collections.abc import Sequence
 from typing import Any, Protocol
 
@@ -37,6 +39,33 @@ def q_values_of(model: Any, observations: np.ndarray | dict[str, np.ndarray]) ->
     return None
 
 
+_ALGORITHM_MODULES = ("stable_baselines3", "sb3_contrib", "sb3_icopro")
+
+
+def _simplify(name: str) -> str:
+    return name.lower().replace("_", "").replace("-", "")
+
+
+def algorithm_class(name: str) -> type[Any]:
+    """The SB3, sb3-contrib or sb3-icopro algorithm class called ``name`` (``"dqn"``, ``"qrdqn"``, ...)."""
+    known: dict[str, type[Any]] = {}
+    for module_name in _ALGORITHM_MODULES:
+        try:
+            module = importlib.import_module(module_name)
+        except ImportError:  # sb3-contrib is optional
+            continue
+        for attribute in getattr(module, "__all__", []):
+            value = getattr(module, attribute)
+            if isinstance(value, type) and hasattr(value, "load") and hasattr(value, "predict"):
+                known.setdefault(_simplify(attribute), value)
+    wanted = _simplify(name)
+    if wanted not in known:
+        raise ValueError(
+            f"Unknown algorithm {name!r}: expected one of {sorted(known)} (sb3-contrib must be installed for its own)"
+        )
+    return known[wanted]
+
+
 class OracleLabeler(Labeler):
     """Corrects the agent with another policy's actions.
 
@@ -53,6 +82,34 @@ class OracleLabeler(Labeler):
             raise ValueError(f"corrections_per_segment must be >= 1 or None, got {corrections_per_segment}")
         self.model = model
         self.corrections_per_segment = corrections_per_segment
+
+    @classmethod
+    def from_checkpoint(
+        cls,
+        path: str | pathlib.Path,
+        algo: str | type[Any] = "dqn",
+        corrections_per_segment: int | None = 1,
+        custom_objects: dict[str, Any] | None = None,
+    ) -> OracleLabeler:
+        """An oracle from a model saved by SB3 or sb3-contrib (``model.save(path)``), loaded on the CPU.
+
+        The expert must be shown observations preprocessed exactly as during its training (same wrappers, frame
+        stack, channel order, normalisation): queries carry the observations of the model being trained, so train
+        the expert on the same environment factory, or the labels will be garbage without any error.
+
+        :param path: the ``.zip`` checkpoint
+        :param algo: the algorithm that saved it: a name such as ``"dqn"``, ``"qrdqn"``, ``"ppo"``,
+            ``"recurrent_ppo"``, ``"icopro"`` (case, ``-`` and ``_`` ignored), or the class itself
+        :param corrections_per_segment: see :class:`OracleLabeler`
+        :param custom_objects: passed to the algorithm's ``load`` (e.g. to replace schedules saved by an older
+            version)
+        """
+        path = pathlib.Path(path)
+        if not path.exists() and not path.with_suffix(".zip").exists():
+            raise FileNotFoundError(f"No model checkpoint at {path}")
+        algo_class = algorithm_class(algo) if isinstance(algo, str) else algo
+        model = algo_class.load(path, device="cpu", custom_objects=custom_objects)
+        return cls(model, corrections_per_segment=corrections_per_segment)
 
     def label(self, queries: Sequence[Query]) -> list[Correction]:
         return [self._correct(query) for query in queries]

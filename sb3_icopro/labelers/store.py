@@ -1,0 +1,638 @@
+"""A durable label store: every answer is on disk before the algorithm uses it.
+
+One SQLite file holds the answers of any number of runs. :class:`LabelStore` implements
+:class:`~sb3_icopro.labelers.base.LabelSink`, so ``ICoPro(..., label_store=LabelStore("labels.sqlite"))`` persists
+each batch of answers (one transaction, ``synchronous=FULL``: :meth:`LabelStore.record` returns only once the
+batch is on disk) after validation and before the labels enter the labeled buffer.
+
+No pickle: observations are stored as raw bytes with their dtype, shape and a CRC32; actions as integers.
+A file that is truncated, damaged or not a label store is reported with :class:`LabelStoreCorruptError`, naming
+the file, and is never modified; :meth:`LabelStore.salvage` copies what is intact into a new file.
+
+Tables (schema version 1): ``schema`` (the version), ``answers`` (one row per answered query: run, iteration,
+segment, the agent's actions over the segment, the corrections, "skipped"/"all_good"/"corrected", labeler name,
+time), ``labels`` (one row per label the answer adds: step, agent action, label action, all-good flag),
+``observations`` (the labeled state, per Dict key), ``pending_writes`` (a write that has begun and not yet
+committed: what is left there by a killed writer is reported as an interrupted write), and a view ``label_rows``
+joining a label with its answer.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import pathlib
+import sqlite3
+import time
+import uuid
+import zlib
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from sb3_icopro.labelers.base import Correction, Observation, Query
+
+logger = logging.getLogger(__name__)
+
+SCHEMA_NAME = "sb3_icopro.label_store"
+SCHEMA_VERSION = 1
+_SQLITE_HEADER = b"SQLite format 3\x00"
+_TABLES = ("schema", "answers", "labels", "observations", "pending_writes")
+
+_SCHEMA = """
+CREATE TABLE schema (name TEXT PRIMARY KEY, version INTEGER NOT NULL);
+CREATE TABLE answers (
+    id INTEGER PRIMARY KEY,
+    run_id TEXT NOT NULL,
+    iteration INTEGER NOT NULL,
+    segment_index INTEGER NOT NULL,
+    env_index INTEGER NOT NULL,
+    agent_actions BLOB NOT NULL,
+    status TEXT NOT NULL CHECK (status IN ('corrected', 'all_good', 'skipped')),
+    corrections TEXT NOT NULL,
+    labeler_name TEXT NOT NULL,
+    created_at REAL NOT NULL,
+    checksum INTEGER NOT NULL,
+    UNIQUE (run_id, iteration, segment_index)
+);
+CREATE TABLE labels (
+    id INTEGER PRIMARY KEY,
+    answer_id INTEGER NOT NULL REFERENCES answers (id),
+    step INTEGER NOT NULL,
+    agent_action INTEGER NOT NULL,
+    action INTEGER NOT NULL,
+    all_good INTEGER NOT NULL,
+    checksum INTEGER NOT NULL,
+    UNIQUE (answer_id, step)
+);
+CREATE TABLE observations (
+    label_id INTEGER NOT NULL REFERENCES labels (id),
+    key TEXT NOT NULL,
+    dtype TEXT NOT NULL,
+    shape TEXT NOT NULL,
+    data BLOB NOT NULL,
+    checksum INTEGER NOT NULL,
+    PRIMARY KEY (label_id, key)
+);
+CREATE TABLE pending_writes (
+    id INTEGER PRIMARY KEY,
+    run_id TEXT NOT NULL,
+    pid INTEGER NOT NULL,
+    started_at REAL NOT NULL,
+    query_keys TEXT NOT NULL
+);
+CREATE VIEW label_rows AS
+    SELECT labels.id AS label_id, answers.run_id, answers.iteration, answers.segment_index, answers.env_index,
+           labels.step, labels.agent_action, labels.action, labels.all_good, answers.labeler_name, answers.created_at
+    FROM labels JOIN answers ON labels.answer_id = answers.id;
+"""
+
+
+class LabelStoreError(RuntimeError):
+    """A label store cannot be used as asked."""
+
+
+class LabelStoreCorruptError(LabelStoreError):
+    """The file is truncated, damaged, or not a label store. It has not been modified."""
+
+
+class LabelStoreConflictError(LabelStoreError):
+    """A different answer to the same query (run, iteration, segment) is already stored."""
+
+
+@dataclass(frozen=True)
+class StoredAnswer:
+    """A labeler's answer to one query, as stored.
+
+    :param run_id: the run that asked
+    :param iteration: the query's iteration
+    :param segment_index: the query's segment index within its iteration
+    :param env_index: the vectorised env that played the segment
+    :param agent_actions: (T,) the agent's actions over the segment
+    :param correction: the answer
+    :param labeler_name: who answered
+    :param created_at: when it was stored (Unix time, seconds)
+    """
+
+    run_id: str
+    iteration: int
+    segment_index: int
+    env_index: int
+    agent_actions: np.ndarray
+    correction: Correction
+    labeler_name: str
+    created_at: float
+
+
+@dataclass(frozen=True)
+class StoredLabel:
+    """One label (a state and the action it should get), as stored.
+
+    :param observation: the labeled state, as the labeler saw it (a dict of arrays for Dict spaces)
+    :param agent_action: what the agent did there
+    :param action: the label action (the agent's own for an "all good" label)
+    :param all_good: True when the label comes from an "all good" answer
+    """
+
+    run_id: str
+    iteration: int
+    segment_index: int
+    env_index: int
+    step: int
+    observation: Observation
+    agent_action: int
+    action: int
+    all_good: bool
+    labeler_name: str
+    created_at: float
+
+
+@dataclass(frozen=True)
+class InterruptedWrite:
+    """A :meth:`LabelStore.record` call whose writer died before committing: none of its answers was stored.
+
+    :param query_keys: the (iteration, segment_index) of the queries it was writing
+    """
+
+    run_id: str
+    pid: int
+    started_at: float
+    query_keys: tuple[tuple[int, int], ...]
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process
+        return True
+    return True
+
+
+def _checksum(*values: Any) -> int:
+    """CRC32 of a row's values, so that damage inside a row is found, not only damage to the file's structure."""
+    crc = 0
+    for value in values:
+        crc = zlib.crc32((value if isinstance(value, bytes) else repr(value).encode()) + b"\x1f", crc)
+    return crc
+
+
+def _encode_observation(observation: np.ndarray) -> tuple[str, str, bytes]:
+    array = np.ascontiguousarray(observation)
+    if array.dtype.hasobject:
+        raise TypeError(f"Cannot store observations of dtype {array.dtype} (no pickle): use numeric arrays")
+    data = array.tobytes()
+    return array.dtype.str, json.dumps(list(array.shape)), data
+
+
+class LabelStore:
+    """Answers of labelers, in one SQLite file, appended durably.
+
+    :param path: the store's file; created when missing
+    :param run_id: the run that :meth:`record` writes under; ``None`` makes a new one (a random hex id).
+        Reuse a run's id to resume it: re-recording an identical answer is a no-op, a different one an error
+    :param verify: run SQLite's ``quick_check`` on opening (a scan of the file) to find damage early
+    :raises LabelStoreCorruptError: when the file is not an intact label store
+    """
+
+    def __init__(self, path: str | pathlib.Path, run_id: str | None = None, verify: bool = True) -> None:
+        self.path = pathlib.Path(path)
+        self.run_id = run_id if run_id is not None else uuid.uuid4().hex
+        if not self.path.exists():
+            self._create(self.path)
+        self._connection = self._open(verify)
+        interrupted = self.interrupted_writes()
+        if interrupted:
+            logger.warning(
+                "%s: %d label write(s) were interrupted before committing and hold nothing (queries %s)",
+                self.path,
+                len(interrupted),
+                [list(write.query_keys) for write in interrupted],
+            )
+
+    # ------------------------------------------------------------------------------------------- opening, checks
+    @staticmethod
+    def _create(path: pathlib.Path) -> None:
+        """Write an empty store under a temporary name, then rename it: a crash leaves no half-made store."""
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+        try:
+            connection = sqlite3.connect(tmp, isolation_level=None)
+            try:
+                connection.execute("PRAGMA synchronous=FULL")
+                connection.executescript(f"BEGIN; {_SCHEMA} COMMIT;")
+                connection.execute("INSERT INTO schema VALUES (?, ?)", (SCHEMA_NAME, SCHEMA_VERSION))
+            finally:
+                connection.close()
+            with open(tmp, "rb+") as file:
+                os.fsync(file.fileno())
+            if path.exists():  # another process created it meanwhile: keep theirs
+                return
+            os.replace(tmp, path)
+            directory = os.open(path.parent, os.O_RDONLY)
+            try:
+                os.fsync(directory)
+            finally:
+                os.close(directory)
+        finally:
+            tmp.unlink(missing_ok=True)
+
+    def _corrupt(self, problem: str) -> LabelStoreCorruptError:
+        return LabelStoreCorruptError(f"{self.path}: {problem}. The file was left as it is; see LabelStore.salvage")
+
+    def _open(self, verify: bool) -> sqlite3.Connection:
+        with open(self.path, "rb") as file:
+            header = file.read(100)
+        if len(header) < 100 or not header.startswith(_SQLITE_HEADER):
+            raise self._corrupt(f"not a label store (not an SQLite database, {self.path.stat().st_size} bytes)")
+        connection = sqlite3.connect(self.path, isolation_level=None, timeout=30.0)
+        try:
+            connection.execute("PRAGMA journal_mode=DELETE")
+            connection.execute("PRAGMA synchronous=FULL")
+            connection.execute("PRAGMA foreign_keys=ON")
+            # Opening rolls back a transaction a killed writer left half-done (SQLite's hot journal).
+            page_size = connection.execute("PRAGMA page_size").fetchone()[0]
+            page_count = connection.execute("PRAGMA page_count").fetchone()[0]
+            actual = self.path.stat().st_size
+            if page_size * page_count > actual:
+                raise self._corrupt(f"truncated: {actual} bytes, the database needs {page_size * page_count}")
+            if verify:
+                problems = [row[0] for row in connection.execute("PRAGMA quick_check")]
+                if problems != ["ok"]:
+                    raise self._corrupt(f"damaged ({'; '.join(problems[:3])})")
+            tables = {row[0] for row in connection.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+            missing = [table for table in _TABLES if table not in tables]
+            if missing:
+                raise self._corrupt(f"not a label store (missing tables {missing})")
+            version = connection.execute("SELECT version FROM schema WHERE name=?", (SCHEMA_NAME,)).fetchone()
+            if version is None:
+                raise self._corrupt("not a label store (no schema version)")
+            if version[0] != SCHEMA_VERSION:
+                connection.close()
+                raise LabelStoreError(
+                    f"{self.path}: label store schema version {version[0]}, this version of sb3-icopro reads {SCHEMA_VERSION}"
+                )
+        except sqlite3.DatabaseError as error:
+            connection.close()
+            raise self._corrupt(f"damaged or not a label store ({error})") from error
+        except LabelStoreError:
+            connection.close()
+            raise
+        return connection
+
+    def close(self) -> None:
+        """Close the file (answers already recorded are on disk)."""
+        self._connection.close()
+
+    def __enter__(self) -> LabelStore:
+        return self
+
+    def __exit__(self, *exc_info: Any) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"LabelStore({str(self.path)!r}, run_id={self.run_id!r})"
+
+    def _rows(self, sql: str, parameters: Sequence[Any] = ()) -> list[tuple[Any, ...]]:
+        try:
+            return self._connection.execute(sql, parameters).fetchall()
+        except sqlite3.DatabaseError as error:
+            raise self._corrupt(f"damaged ({error})") from error
+
+    def _row(self, sql: str, parameters: Sequence[Any] = ()) -> tuple[Any, ...] | None:
+        rows = self._rows(sql, parameters)
+        return rows[0] if rows else None
+
+    def _count(self, sql: str, parameters: Sequence[Any] = ()) -> int:
+        row = self._row(sql, parameters)
+        return int(row[0]) if row is not None else 0
+
+    # --------------------------------------------------------------------------------------------------- writing
+    def record(self, queries: Sequence[Query], corrections: Sequence[Correction], labeler_name: str) -> None:
+        """Store the answers to ``queries`` in one transaction; return once it is on disk.
+
+        :param queries: the queries that were asked
+        :param corrections: one (validated) answer per query
+        :param labeler_name: who answered
+        :raises LabelStoreConflictError: when this run already holds a different answer to one of the queries
+            (then nothing of the batch is stored)
+        """
+        if len(queries) != len(corrections):
+            raise ValueError(f"{len(queries)} queries but {len(corrections)} answers")
+        if not queries:
+            return
+        keys = json.dumps([list(query.key) for query in queries])
+        connection = self._connection
+        try:
+            # The intent is committed first, so a writer killed mid-batch leaves a trace that is reported.
+            pending = connection.execute(
+                "INSERT INTO pending_writes (run_id, pid, started_at, query_keys) VALUES (?, ?, ?, ?)",
+                (self.run_id, os.getpid(), time.time(), keys),
+            ).lastrowid
+            connection.execute("BEGIN IMMEDIATE")
+            try:
+                now = time.time()
+                for query, correction in zip(queries, corrections, strict=True):
+                    self._insert_answer(query, correction, labeler_name, now)
+                connection.execute("DELETE FROM pending_writes WHERE id=?", (pending,))
+                connection.execute("COMMIT")
+            except BaseException:
+                connection.execute("ROLLBACK")
+                connection.execute("DELETE FROM pending_writes WHERE id=?", (pending,))
+                raise
+        except sqlite3.DatabaseError as error:
+            raise self._corrupt(f"could not write ({error})") from error
+
+    def _insert_answer(self, query: Query, correction: Correction, labeler_name: str, now: float) -> None:
+        agent_actions = np.asarray(query.actions, dtype="<i8").tobytes()
+        status = "skipped" if correction.skipped else "all_good" if correction.all_good else "corrected"
+        actions = {int(step): int(action) for step, action in sorted(correction.actions.items())}
+        corrections_json = json.dumps(actions)
+        existing = self._connection.execute(
+            "SELECT agent_actions, status, corrections FROM answers WHERE run_id=? AND iteration=? AND segment_index=?",
+            (self.run_id, query.iteration, query.segment_index),
+        ).fetchone()
+        if existing is not None:
+            if tuple(existing) == (agent_actions, status, corrections_json):
+                return  # the same answer again (a resumed run): stored once
+            raise LabelStoreConflictError(
+                f"{self.path}: run {self.run_id!r} already holds a different answer to iteration {query.iteration}, "
+                f"segment {query.segment_index}; record a replayed run under a new run_id"
+            )
+        answer = (
+            self.run_id,
+            query.iteration,
+            query.segment_index,
+            query.env_index,
+            agent_actions,
+            status,
+            corrections_json,
+            labeler_name,
+            now,
+        )
+        answer_id = self._connection.execute(
+            "INSERT INTO answers (run_id, iteration, segment_index, env_index, agent_actions, status, corrections, "
+            "labeler_name, created_at, checksum) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            (*answer, _checksum(*answer)),
+        ).lastrowid
+        if status == "skipped":
+            return
+        steps = range(len(query)) if status == "all_good" else sorted(actions)
+        observations = query.observations
+        items = list(observations.items()) if isinstance(observations, dict) else [("", observations)]
+        for step in steps:
+            agent_action = int(query.actions[step])
+            label = (answer_id, step, agent_action, actions.get(step, agent_action), int(status == "all_good"))
+            label_id = self._connection.execute(
+                "INSERT INTO labels (answer_id, step, agent_action, action, all_good, checksum) VALUES (?, ?, ?, ?, ?, ?)",
+                (*label, _checksum(*label)),
+            ).lastrowid
+            for key, array in items:
+                observation = (label_id, key, *_encode_observation(np.asarray(array[step])))
+                self._connection.execute(
+                    "INSERT INTO observations (label_id, key, dtype, shape, data, checksum) VALUES (?, ?, ?, ?, ?, ?)",
+                    (*observation, _checksum(*observation)),
+                )
+
+    # --------------------------------------------------------------------------------------------------- reading
+    def runs(self) -> list[str]:
+        """The run ids that hold answers, oldest first."""
+        rows = self._rows("SELECT run_id FROM answers GROUP BY run_id ORDER BY MIN(id)")
+        return [row[0] for row in rows]
+
+    def __len__(self) -> int:
+        """Number of labels stored, all runs together."""
+        return self._count("SELECT COUNT(*) FROM labels")
+
+    def n_answers(self, run_id: str | None = None) -> int:
+        """Number of answers (queries answered, skipped ones included), of one run or all."""
+        if run_id is None:
+            return self._count("SELECT COUNT(*) FROM answers")
+        return self._count("SELECT COUNT(*) FROM answers WHERE run_id=?", (run_id,))
+
+    _ANSWER_COLUMNS = (
+        "run_id, iteration, segment_index, env_index, agent_actions, status, corrections, labeler_name, created_at, "
+        "checksum, id"
+    )
+
+    def _answer_from_row(self, row: Sequence[Any]) -> StoredAnswer:
+        *values, checksum, answer_id = row
+        run_id, iteration, segment_index, env_index, agent_actions, status, corrections, name, created = values
+        if _checksum(*values) != checksum:
+            raise self._corrupt(f"answer {answer_id} (iteration {iteration}, segment {segment_index}) fails its checksum")
+        actions = {int(step): int(action) for step, action in json.loads(corrections).items()}
+        return StoredAnswer(
+            run_id=run_id,
+            iteration=iteration,
+            segment_index=segment_index,
+            env_index=env_index,
+            agent_actions=np.frombuffer(agent_actions, dtype="<i8").astype(np.int64),
+            correction=Correction(skipped=True) if status == "skipped" else Correction(actions),
+            labeler_name=name,
+            created_at=created,
+        )
+
+    def answer(self, run_id: str, iteration: int, segment_index: int) -> StoredAnswer | None:
+        """The stored answer to the query (``iteration``, ``segment_index``) of run ``run_id``, or ``None``."""
+        row = self._row(
+            f"SELECT {self._ANSWER_COLUMNS} FROM answers WHERE run_id=? AND iteration=? AND segment_index=?",
+            (run_id, iteration, segment_index),
+        )
+        return None if row is None else self._answer_from_row(row)
+
+    def answers(self, run_id: str | None = None) -> Iterator[StoredAnswer]:
+        """Every stored answer (of one run, or all), in the order they were recorded."""
+        where, parameters = ("WHERE run_id=?", (run_id,)) if run_id is not None else ("", ())
+        rows = self._rows(f"SELECT {self._ANSWER_COLUMNS} FROM answers {where} ORDER BY id", parameters)
+        for row in rows:
+            yield self._answer_from_row(row)
+
+    def labels(self, run_id: str | None = None) -> Iterator[StoredLabel]:
+        """Every stored label (of one run, or all), in the order they were recorded, with its observation."""
+        where, parameters = ("WHERE answers.run_id=?", (run_id,)) if run_id is not None else ("", ())
+        label_ids = self._rows(
+            f"SELECT labels.id FROM labels JOIN answers ON labels.answer_id = answers.id {where} ORDER BY labels.id",
+            parameters,
+        )
+        for (label_id,) in label_ids:
+            yield self._label(label_id)
+
+    def _label(self, label_id: int) -> StoredLabel:
+        label = self._row(
+            "SELECT answer_id, step, agent_action, action, all_good, checksum FROM labels WHERE id=?", (label_id,)
+        )
+        if label is None or _checksum(*label[:-1]) != label[-1]:
+            raise self._corrupt(f"label {label_id} {'is gone' if label is None else 'fails its checksum'}")
+        answer_id, step, agent_action, action, all_good, _ = label
+        answer_row = self._row(f"SELECT {self._ANSWER_COLUMNS} FROM answers WHERE id=?", (answer_id,))
+        if answer_row is None:
+            raise self._corrupt(f"label {label_id} has lost its answer")
+        answer = self._answer_from_row(answer_row)
+        observation_rows = self._rows(
+            "SELECT label_id, key, dtype, shape, data, checksum FROM observations WHERE label_id=? ORDER BY key", (label_id,)
+        )
+        if not observation_rows:
+            raise self._corrupt(f"label {label_id} has lost its observation")
+        observations: dict[str, np.ndarray] = {}
+        for *values, checksum in observation_rows:
+            if _checksum(*values) != checksum:
+                raise self._corrupt(f"the observation of label {label_id} fails its checksum")
+            _, key, dtype, shape, data = values
+            try:
+                observations[key] = np.frombuffer(data, dtype=np.dtype(dtype)).reshape(json.loads(shape)).copy()
+            except (TypeError, ValueError) as error:
+                raise self._corrupt(f"the observation of label {label_id} cannot be decoded ({error})") from error
+        return StoredLabel(
+            run_id=answer.run_id,
+            iteration=answer.iteration,
+            segment_index=answer.segment_index,
+            env_index=answer.env_index,
+            step=step,
+            observation=observations[""] if list(observations) == [""] else observations,
+            agent_action=agent_action,
+            action=action,
+            all_good=bool(all_good),
+            labeler_name=answer.labeler_name,
+            created_at=answer.created_at,
+        )
+
+    def interrupted_writes(self) -> list[InterruptedWrite]:
+        """Writes begun by a process that died before committing them (their answers are not in the store)."""
+        rows = self._rows("SELECT run_id, pid, started_at, query_keys FROM pending_writes ORDER BY id")
+        return [
+            InterruptedWrite(run_id, pid, started_at, tuple((int(i), int(s)) for i, s in json.loads(keys)))
+            for run_id, pid, started_at, keys in rows
+            if pid != os.getpid() and not _process_alive(pid)
+        ]
+
+    # -------------------------------------------------------------------------------------------------- salvage
+    @classmethod
+    def salvage(cls, source: str | pathlib.Path, destination: str | pathlib.Path) -> dict[str, int]:
+        """Copy every answer of a damaged store that reads back intact (with all its labels) into a new store.
+
+        ``source`` is only read. Run ids, labeler names and observations are kept; times become the salvage's.
+
+        :return: counts: ``answers`` copied, ``dropped`` answers that could not be read intact
+        """
+        source, destination = pathlib.Path(source), pathlib.Path(destination)
+        if destination.exists():
+            raise FileExistsError(f"{destination} exists: salvage writes a new store")
+        # A reader that skips the checks of __init__: the point is to read what it can of a damaged file.
+        reader = cls.__new__(cls)
+        reader.path, reader.run_id = source, ""
+        reader._connection = sqlite3.connect(f"file:{source}?mode=ro", uri=True, isolation_level=None)
+        copied, dropped = 0, 0
+        writers: dict[str, LabelStore] = {}
+        try:
+            for answer_id, run_id in reader._rows("SELECT id, run_id FROM answers ORDER BY id"):
+                try:
+                    query, correction, name = reader._as_query(answer_id)
+                except (LabelStoreError, ValueError, KeyError):
+                    dropped += 1
+                    continue
+                if run_id not in writers:
+                    writers[run_id] = cls(destination, run_id=run_id, verify=False)
+                writers[run_id].record([query], [correction], labeler_name=name)
+                copied += 1
+        finally:
+            reader._connection.close()
+            for writer in writers.values():
+                writer.close()
+        return {"answers": copied, "dropped": dropped}
+
+    def _as_query(self, answer_id: int) -> tuple[Query, Correction, str]:
+        """Rebuild the query an answer replied to, with the observations of its labeled states (others zero)."""
+        row = self._row(f"SELECT {self._ANSWER_COLUMNS} FROM answers WHERE id=?", (answer_id,))
+        if row is None:
+            raise self._corrupt(f"answer {answer_id} is gone")
+        answer = self._answer_from_row(row)
+        label_ids = self._rows("SELECT id FROM labels WHERE answer_id=? ORDER BY step", (answer_id,))
+        labels = [self._label(label_id) for (label_id,) in label_ids]
+        expected = (
+            0
+            if answer.correction.skipped
+            else len(answer.agent_actions)
+            if answer.correction.all_good
+            else len(answer.correction.actions)
+        )
+        if len(labels) != expected:
+            raise self._corrupt(f"answer {answer_id} has {len(labels)} labels, expected {expected}")
+        length = len(answer.agent_actions)
+        observations: Observation = np.zeros((length, 0))
+        if labels:
+            first = labels[0].observation
+            if isinstance(first, dict):
+                observations = {key: np.zeros((length, *value.shape), value.dtype) for key, value in first.items()}
+                for label in labels:
+                    for key, value in label.observation.items():  # type: ignore[union-attr]
+                        observations[key][label.step] = value
+            else:
+                observations = np.zeros((length, *first.shape), first.dtype)
+                for label in labels:
+                    observations[label.step] = label.observation
+        query = Query(
+            observations=observations,
+            actions=answer.agent_actions,
+            rewards=np.zeros(length),
+            infos=[{}] * length,
+            iteration=answer.iteration,
+            segment_index=answer.segment_index,
+            buffer_positions=np.full(length, -1),
+            env_index=answer.env_index,
+        )
+        return query, answer.correction, answer.labeler_name
+
+
+def load_labels(store: LabelStore, model: Any, run_id: str | None = None) -> int:
+    """Append the labels of a store to ``model.labeled_buffer`` (labels of one run pretrain another).
+
+    The labels are not linked to transitions of the model's replay buffer, and do not count against its
+    ``max_labels``. The store holds the observations the labeler saw: the model must use the same observation
+    preprocessing as the run that recorded them (with ``VecNormalize``, the stored states are normalised ones).
+
+    :param store: where the labels are
+    :param model: an :class:`~sb3_icopro.ICoPro` model (anything with a ``labeled_buffer``)
+    :param run_id: only this run's labels; ``None`` for all
+    :return: the number of labels added
+    """
+    buffer = model.labeled_buffer
+    groups: dict[tuple[str, int, int], list[StoredLabel]] = {}
+    for label in store.labels(run_id):
+        groups.setdefault((label.run_id, label.iteration, label.segment_index), []).append(label)
+    if getattr(model, "_vec_normalize_env", None) is not None:
+        logger.warning("load_labels: the model normalises observations; stored labels must be raw observations")
+    n_new = sum(len(labels) for labels in groups.values())
+    if len(buffer) + n_new > buffer.capacity:
+        raise ValueError(f"{n_new} stored labels do not fit in the labeled buffer ({len(buffer)} of {buffer.capacity} used)")
+    expected = _observation_shapes(buffer.observations)
+    for labels in groups.values():
+        got = _observation_shapes(labels[0].observation, batched=False)
+        if got != expected:
+            raise ValueError(f"{store.path}: stored observations have shape {got}, the model's are {expected}")
+        observations: Observation
+        if isinstance(labels[0].observation, dict):
+            observations = {key: np.stack([label.observation[key] for label in labels]) for key in expected}  # type: ignore[index]
+        else:
+            observations = np.stack([label.observation for label in labels])  # type: ignore[misc]
+        buffer.add(
+            observations,
+            np.array([label.action for label in labels]),
+            agent_actions=np.array([label.agent_action for label in labels]),
+            is_correction=np.array([not label.all_good for label in labels]),
+            iteration=labels[0].iteration,
+            segment=labels[0].segment_index,
+            steps=np.array([label.step for label in labels]),
+        )
+    logger.info("load_labels: %d labels from %s", n_new, store.path)
+    return n_new
+
+
+def _observation_shapes(observations: Observation | Mapping[str, np.ndarray], batched: bool = True) -> Any:
+    skip = 1 if batched else 0
+    if isinstance(observations, Mapping):
+        return {key: tuple(np.shape(value)[skip:]) for key, value in observations.items()}
+    return tuple(np.shape(observations)[skip:])

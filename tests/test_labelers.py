@@ -1,0 +1,257 @@
+"""Labelers on synthetic queries: the oracle's choice of states, noise, budgets, partial answers, checkpoints."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from conftest import SMALL_ICOPRO, ScriptedLabeler, cartpole_zero_proxy
+
+from sb3_icopro import ICoPro
+from sb3_icopro.experts import CartPoleExpert
+from sb3_icopro.labelers import (
+    BudgetedLabeler,
+    Correction,
+    InvalidCorrectionError,
+    Labeler,
+    NoisyLabeler,
+    OracleLabeler,
+    PartialLabeler,
+    Query,
+    algorithm_class,
+    labels_added_by,
+    q_values_of,
+    validate_corrections,
+)
+
+
+def make_query(
+    observations: np.ndarray,
+    actions: Sequence[int],
+    iteration: int = 1,
+    segment_index: int = 0,
+    action_names: Sequence[str] | None = None,
+) -> Query:
+    n = len(actions)
+    return Query(
+        observations=np.asarray(observations, dtype=np.float32),
+        actions=np.asarray(actions, dtype=np.int64),
+        rewards=np.zeros(n),
+        infos=[{}] * n,
+        iteration=iteration,
+        segment_index=segment_index,
+        buffer_positions=np.arange(n),
+        action_names=action_names,
+    )
+
+
+def queries(n: int, length: int = 5, action_names: Sequence[str] | None = None) -> list[Query]:
+    return [make_query(np.zeros((length, 4)), [0] * length, segment_index=i, action_names=action_names) for i in range(n)]
+
+
+class QTablePolicy:
+    """A policy whose Q-values are the observation itself (one column per action)."""
+
+    def obs_to_tensor(self, observation: np.ndarray) -> tuple[th.Tensor, bool]:
+        return th.as_tensor(np.asarray(observation)), True
+
+    def q_net(self, observation: th.Tensor) -> th.Tensor:
+        return observation
+
+
+class QTableModel:
+    policy = QTablePolicy()
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=False):
+        return np.asarray(observation).argmax(axis=1), None
+
+
+class FixedActionModel:
+    """No Q-values: always predicts the same action."""
+
+    def __init__(self, action: int) -> None:
+        self.action = action
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=False):
+        return np.full(len(observation), self.action), None
+
+
+# ----------------------------------------------------------------------------------------------------- oracle
+Q_TABLE = np.array(
+    [
+        [1.0, 0.0, 0.0],  # oracle 0; agent 0: nothing to correct
+        [0.0, 3.0, 1.0],  # oracle 1; agent 2: q_diff 2
+        [5.0, 0.0, 4.9],  # oracle 0; agent 2: q_diff 0.1
+        [0.0, 0.0, 9.0],  # oracle 2; agent 0: q_diff 9
+        [2.0, 2.0, 0.0],  # oracle 0 (first argmax); agent 1: q_diff 0, not a correction
+    ]
+)
+AGENT = [0, 2, 2, 0, 1]
+
+
+@pytest.mark.parametrize(
+    ("per_segment", "expected"),
+    [(1, {3: 2}), (2, {1: 1, 3: 2}), (3, {1: 1, 2: 0, 3: 2}), (None, {1: 1, 2: 0, 3: 2})],
+)
+def test_oracle_corrects_the_states_of_largest_q_diff(per_segment, expected):
+    labeler = OracleLabeler(QTableModel(), corrections_per_segment=per_segment)
+    (correction,) = labeler.label([make_query(Q_TABLE, AGENT)])
+    assert dict(correction.actions) == expected
+
+
+def test_oracle_says_all_good_when_it_agrees_and_without_q_values_takes_the_earliest_disagreements():
+    (agree,) = OracleLabeler(QTableModel()).label([make_query(Q_TABLE, Q_TABLE.argmax(axis=1))])
+    assert agree.all_good and not agree.skipped
+    (first,) = OracleLabeler(FixedActionModel(2), corrections_per_segment=2).label([make_query(Q_TABLE, AGENT)])
+    assert dict(first.actions) == {0: 2, 3: 2}
+
+
+def test_oracle_over_a_scripted_expert():
+    observations = np.array([[0, 0, 0.1, 0], [0, 0, -0.1, 0], [0, 0, 0.1, 0]])
+    (correction,) = OracleLabeler(CartPoleExpert(), corrections_per_segment=None).label([make_query(observations, [1, 1, 0])])
+    assert dict(correction.actions) == {1: 0, 2: 1}
+
+
+# ------------------------------------------------------------------------------------------------------ noise
+def test_noisy_labeler_replaces_corrections_at_the_given_rate():
+    n_queries, prob, n_actions = 4000, 0.3, 4
+    labeler = NoisyLabeler(ScriptedLabeler(lambda q: Correction({0: 1})), prob, n_actions=n_actions, seed=0)
+    answers = labeler.label(queries(n_queries))
+    actions = np.array([answer.actions[0] for answer in answers])
+    # A replacement is uniform over all actions, so it changes the action with probability 3/4.
+    changed = np.mean(actions != 1)
+    assert abs(changed - prob * (n_actions - 1) / n_actions) < 0.03
+    assert abs(labeler.n_replaced / n_queries - prob) < 0.03
+    counts = np.bincount(actions[actions != 1], minlength=n_actions)
+    assert counts[1] == 0 and all(abs(count / counts.sum() - 1 / 3) < 0.05 for count in counts[[0, 2, 3]])
+
+
+def test_noisy_labeler_edges():
+    base = ScriptedLabeler(lambda q: Correction({0: 1, 2: 1}) if q.segment_index % 3 == 0 else Correction())
+    assert NoisyLabeler(base, 0.0, n_actions=3).label(queries(6)) == base.label(queries(6))
+    always = NoisyLabeler(base, 1.0, n_actions=3, seed=1).label(queries(300))
+    replaced = [a for answer in always if not answer.all_good for a in answer.actions.values()]
+    assert set(replaced) == {0, 1, 2}
+    assert all(answer.all_good for i, answer in enumerate(always) if i % 3)
+    # The number of actions comes from the queries' action names when not given.
+    named = NoisyLabeler(base, 1.0, seed=0).label(queries(30, action_names=["a", "b"]))
+    assert {a for answer in named for a in answer.actions.values()} <= {0, 1}
+    with pytest.raises(ValueError, match="n_actions"):
+        NoisyLabeler(base, 0.5).label(queries(1))
+    with pytest.raises(ValueError, match="random_action_prob"):
+        NoisyLabeler(base, 1.5, n_actions=2)
+    skip = NoisyLabeler(ScriptedLabeler(lambda q: Correction(skipped=True)), 1.0, n_actions=2).label(queries(3))
+    assert all(answer.skipped for answer in skip)
+    seeded = [NoisyLabeler(base, 0.5, n_actions=3, seed=7).label(queries(30)) for _ in range(2)]
+    assert seeded[0] == seeded[1]
+
+
+# ----------------------------------------------------------------------------------------------------- budget
+def test_budgeted_labeler_stops_at_the_budget_and_says_so(caplog):
+    answers = iter([Correction({0: 1, 1: 1}), Correction(), Correction({3: 1}), Correction({0: 1, 2: 1, 4: 1})])
+    base = ScriptedLabeler(lambda q: next(answers))
+    labeler = BudgetedLabeler(base, max_labels=10)
+    # Segments of 5 steps: 2 corrections, then "all good" (5 labels), then 1, then 3 that only 2 fit in.
+    with caplog.at_level(logging.WARNING):
+        first = labeler.label(queries(2))
+        assert not caplog.records
+        second = labeler.label(queries(2))
+        assert labeler.remaining == 0 and labeler.spent
+        third = labeler.label(queries(3))
+    assert first == [Correction({0: 1, 1: 1}), Correction()]
+    assert second == [Correction({3: 1}), Correction({0: 1, 2: 1})]
+    assert third == [Correction(skipped=True)] * 3
+    assert len(base.seen) == 4  # the base is not asked once the budget is spent
+    assert labeler.n_labels == 10
+    assert sum(labels_added_by(q, a) for q, a in zip(queries(7), first + second + third, strict=True)) == 10
+    assert len(caplog.records) == 1 and "budget of 10 labels is spent" in caplog.records[0].getMessage()
+
+
+def test_budgeted_labeler_skips_an_all_good_answer_that_does_not_fit():
+    base = ScriptedLabeler(lambda q: Correction() if q.segment_index == 0 else Correction({1: 0}))
+    labeler = BudgetedLabeler(base, max_labels=3)
+    assert labeler.label(queries(3)) == [Correction(skipped=True), Correction({1: 0}), Correction({1: 0})]
+    assert labeler.remaining == 1 and labeler.n_skipped == 1
+    assert BudgetedLabeler(base, max_labels=0).label(queries(2)) == [Correction(skipped=True)] * 2
+
+
+# ---------------------------------------------------------------------------------------------------- partial
+def test_partial_labeler_answers_a_fraction_and_asks_the_base_only_about_those():
+    base = ScriptedLabeler(lambda q: Correction({0: 1}))
+    labeler = PartialLabeler(base, answer_prob=0.25, seed=0)
+    answers = labeler.label(queries(2000))
+    answered = [not answer.skipped for answer in answers]
+    assert abs(np.mean(answered) - 0.25) < 0.03
+    assert len(base.seen) == sum(answered) == labeler.n_answered
+    assert [q.segment_index for q in base.seen] == [i for i, a in enumerate(answered) if a]
+    assert all(answer == Correction({0: 1}) for answer in answers if not answer.skipped)
+    assert all(a.skipped for a in PartialLabeler(base, 0.0).label(queries(5)))
+    assert not any(a.skipped for a in PartialLabeler(base, 1.0).label(queries(5)))
+
+
+def test_wrappers_compose_and_check_the_base():
+    class Short(Labeler):
+        def label(self, queries):
+            return []
+
+    with pytest.raises(InvalidCorrectionError, match="0 answers to 2"):
+        NoisyLabeler(Short(), 0.1, n_actions=2).label(queries(2))
+    with pytest.raises(TypeError):
+        NoisyLabeler(object(), 0.1)  # type: ignore[arg-type]
+    labeler = BudgetedLabeler(PartialLabeler(NoisyLabeler(OracleLabeler(CartPoleExpert()), 0.1, n_actions=2), 0.5), 50)
+    assert labeler.name == "BudgetedLabeler(PartialLabeler(NoisyLabeler(OracleLabeler(CartPoleExpert))))"
+    answers = labeler.label(queries(20))
+    validate_corrections(queries(20), answers, n_actions=2)
+
+
+def test_skipped_correction_contract():
+    assert Correction(skipped=True).all_good is False
+    with pytest.raises(ValueError, match="skipped"):
+        Correction({0: 1}, skipped=True)
+
+
+def test_icopro_adds_no_label_for_a_skipped_answer(recording_logger):
+    logger, writer = recording_logger
+    answers = iter([Correction(skipped=True), Correction(), Correction({0: 1}), Correction(skipped=True)] * 2)
+    model = ICoPro(
+        "MlpPolicy", cartpole_zero_proxy(), labeler=ScriptedLabeler(lambda q: next(answers)), seed=0, **SMALL_ICOPRO
+    )
+    model.set_logger(logger)
+    model.learn(400, log_interval=1)
+    assert len(model.labeled_buffer) == 2 * (10 + 1)
+    assert model.n_queried_labels == 22
+    assert set(writer.values("labels/skipped_segments")) == {2}
+
+
+# ------------------------------------------------------------------------------------------------ checkpoints
+def test_algorithm_names():
+    from sb3_contrib import QRDQN
+    from stable_baselines3 import DQN, PPO
+
+    assert algorithm_class("dqn") is DQN and algorithm_class("QR-DQN") is QRDQN and algorithm_class("Ppo") is PPO
+    with pytest.raises(ValueError, match="Unknown algorithm"):
+        algorithm_class("dqn2")
+
+
+@pytest.mark.parametrize("algo", ["dqn", "qrdqn"])
+def test_oracle_from_checkpoint(tmp_path, algo):
+    env = gym.make("CartPole-v1")
+    model = algorithm_class(algo)("MlpPolicy", env, learning_starts=100, policy_kwargs={"net_arch": [16]}, seed=0)
+    model.learn(300)
+    model.save(tmp_path / "expert.zip")
+    labeler = OracleLabeler.from_checkpoint(tmp_path / "expert.zip", algo=algo, corrections_per_segment=None)
+    assert type(labeler.model) is type(model) and labeler.model.device == th.device("cpu")
+    observations = np.random.default_rng(0).normal(size=(50, 4)).astype(np.float32)
+    greedy = model.predict(observations, deterministic=True)[0]
+    (correction,) = labeler.label([make_query(observations, 1 - greedy)])
+    q_values = q_values_of(model, observations)
+    steps = np.arange(50)
+    q_diff = q_values[steps, greedy] - q_values[steps, 1 - greedy]
+    assert dict(correction.actions) == {int(step): int(greedy[step]) for step in steps[q_diff > 0]}
+    assert len(correction.actions) > 40
+    with pytest.raises(FileNotFoundError):
+        OracleLabeler.from_checkpoint(tmp_path / "missing.zip")
