@@ -1,0 +1,296 @@
+"""Run the benchmark matrix (task x algorithm x labeler x label budget x seed) and write one CSV row per evaluation.
+
+    python benchmarks/run.py --mode quick --out benchmarks/results/quick.csv
+    python benchmarks/run.py --mode full --tasks highway-fast --jobs 2
+    python benchmarks/run.py --mode full --ray-address auto      # on a Ray cluster (pip install ray)
+
+Finished runs found in the CSV are skipped, so an interrupted benchmark resumes where it stopped; rows of a run that
+did not finish are dropped and the run is made again.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import itertools
+import os
+import pathlib
+import resource
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from multiprocessing import get_context
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+
+from tasks import ALGORITHM_NAMES, ALGOS, LABELER_AS_POLICY, MODES, TASKS, algo_kwargs, make_labeler
+
+FIELDS = [
+    "task",
+    "algo",
+    "labeler",
+    "budget",
+    "seed",
+    "env_steps",
+    "labels_used",
+    "corrections",
+    "true_return",
+    "true_return_std",
+    "proxy_return",
+    "wall_seconds",
+    "peak_memory_mb",
+    "commit",
+]
+KEY_FIELDS = ("task", "algo", "labeler", "budget", "seed")
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One cell of the matrix, for one seed."""
+
+    task: str
+    algo: str
+    labeler: str
+    budget: int | None
+    seed: int
+    mode: str
+
+    @property
+    def key(self) -> tuple[str, ...]:
+        return (self.task, self.algo, self.labeler, str(self.budget), str(self.seed))
+
+
+def commit_hash() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True)
+        return out.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+class EpsilonExpert:
+    """The labeler's own policy: the expert, replaced by a uniformly random action with probability ``epsilon``."""
+
+    def __init__(self, expert: Any, n_actions: int, epsilon: float, seed: int) -> None:
+        self.expert, self.n_actions, self.epsilon = expert, n_actions, epsilon
+        self.rng = np.random.default_rng(seed)
+
+    def act(self, obs: Any, info: dict[str, Any]) -> int:
+        if self.rng.random() < self.epsilon:
+            return int(self.rng.integers(self.n_actions))
+        return int(self.expert.act(obs, info))
+
+
+def evaluate(act: Any, env: Any, n_episodes: int, seed: int) -> tuple[float, float, float]:
+    """Mean and std of the true return, and mean proxy return, of ``act(obs, info)`` over ``n_episodes``."""
+    from sb3_icopro.envs import TRUE_REWARD_KEY
+
+    true_returns, proxy_returns = [], []
+    for episode in range(n_episodes):
+        obs, info = env.reset(seed=seed + episode)
+        done, true_return, proxy_return = False, 0.0, 0.0
+        while not done:
+            obs, reward, terminated, truncated, info = env.step(act(obs, info))
+            true_return += float(info[TRUE_REWARD_KEY])
+            proxy_return += float(reward)
+            done = terminated or truncated
+        true_returns.append(true_return)
+        proxy_returns.append(proxy_return)
+    return float(np.mean(true_returns)), float(np.std(true_returns)), float(np.mean(proxy_returns))
+
+
+def run_one(spec: RunSpec) -> list[dict[str, Any]]:
+    """Train one run, evaluating the greedy policy on the true reward every ``eval_every`` env steps."""
+    import torch as th
+
+    th.set_num_threads(1)  # parallel runs share the cores
+    task = TASKS[spec.task]
+    commit = commit_hash()
+    expert = task.make_expert()
+    eval_env = task.make_env(spec.seed + 10_000)
+    n_episodes, total, every = task.eval_episodes[spec.mode], task.timesteps[spec.mode], task.eval_every[spec.mode]
+    rows: list[dict[str, Any]] = []
+    start = time.time()
+
+    def row(env_steps: int, labels: int, corrections: int, act: Any) -> None:
+        true_return, true_std, proxy_return = evaluate(act, eval_env, n_episodes, seed=spec.seed * 1000 + 50_000)
+        peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        rows.append(
+            dict(
+                task=spec.task,
+                algo=spec.algo,
+                labeler=spec.labeler,
+                budget=spec.budget,
+                seed=spec.seed,
+                env_steps=env_steps,
+                labels_used=labels,
+                corrections=corrections,
+                true_return=round(true_return, 3),
+                true_return_std=round(true_std, 3),
+                proxy_return=round(proxy_return, 3),
+                wall_seconds=round(time.time() - start, 1),
+                peak_memory_mb=round(peak_kb / 1024, 1),
+                commit=commit,
+            )
+        )
+
+    if spec.algo == LABELER_AS_POLICY:
+        epsilon = 0.3 if spec.labeler == "noisy" else 0.0
+        policy = EpsilonExpert(expert, int(eval_env.action_space.n), epsilon, spec.seed)
+        for env_steps in range(every, total + 1, every):
+            row(env_steps, 0, 0, policy.act)
+        return rows
+
+    algo = ALGOS[spec.algo]
+    kwargs = algo_kwargs(task, algo)
+    if algo.uses_labels:
+        kwargs.update(labeler=make_labeler(spec.labeler, expert), max_labels=spec.budget)
+    model = algo.cls(task.policy, task.make_env(spec.seed), seed=spec.seed, **kwargs)
+
+    def greedy(obs: Any, info: dict[str, Any]) -> int:
+        return int(model.predict(obs, deterministic=True)[0])
+
+    def evaluate_model() -> None:
+        labels = getattr(model, "n_queried_labels", 0)
+        corrections = model.labeled_buffer.n_corrections if hasattr(model, "labeled_buffer") else 0
+        row(model.num_timesteps, labels, corrections, greedy)
+
+    model.learn(total, callback=EvaluateBetweenRollouts(every, evaluate_model))
+    evaluate_model()
+    return rows
+
+
+class EvaluateBetweenRollouts(BaseCallback):
+    """Calls ``evaluate`` at the first rollout start after each multiple of ``every`` env steps.
+
+    At a rollout start the previous rollout's training is done: for ICoPro, the whole iteration.
+    """
+
+    def __init__(self, every: int, evaluate: Any) -> None:
+        super().__init__()
+        self.every, self.evaluate, self.next_at = every, evaluate, every
+
+    def _on_rollout_start(self) -> None:
+        if self.num_timesteps >= self.next_at:
+            self.evaluate()
+            self.next_at += self.every
+
+    def _on_step(self) -> bool:
+        return True
+
+
+def matrix(
+    mode: str, tasks: list[str], algos: list[str], labelers: list[str], budgets: list[int | None], seeds: list[int]
+) -> list[RunSpec]:
+    """Every run of the matrix; DQN (no labels) once per task and seed, the labeler's own policy once per labeler."""
+    specs = []
+    for task, algo, labeler, budget, seed in itertools.product(tasks, algos, labelers, budgets, seeds):
+        if algo == "dqn" and (labeler != labelers[0] or budget != budgets[0]):
+            continue
+        if algo == LABELER_AS_POLICY and budget != budgets[0]:
+            continue
+        specs.append(RunSpec(task, algo, labeler, budget, seed, mode))
+    return specs
+
+
+def read_rows(path: pathlib.Path) -> list[dict[str, str]]:
+    if not path.exists():
+        return []
+    with open(path, newline="") as file:
+        return list(csv.DictReader(file))
+
+
+def row_key(row: dict[str, str]) -> tuple[str, ...]:
+    return tuple(row[field] for field in KEY_FIELDS)
+
+
+def prepare_csv(path: pathlib.Path, specs: list[RunSpec]) -> list[RunSpec]:
+    """Drop the rows of unfinished runs, rewrite the CSV, and return the runs still to make."""
+    final_steps = {spec.task: TASKS[spec.task].timesteps[spec.mode] for spec in specs}
+    rows = read_rows(path)
+    # A run is finished once it has its final evaluation; rows of tasks outside this matrix are kept as they are.
+    done = {row_key(row) for row in rows if int(float(row["env_steps"])) >= final_steps.get(row["task"], 0)}
+    kept = [row for row in rows if row_key(row) in done]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=FIELDS)
+        writer.writeheader()
+        writer.writerows(kept)
+    return [spec for spec in specs if spec.key not in done]
+
+
+def append_rows(path: pathlib.Path, rows: list[dict[str, Any]]) -> None:
+    with open(path, "a", newline="") as file:
+        csv.DictWriter(file, fieldnames=FIELDS).writerows(rows)
+        file.flush()
+        os.fsync(file.fileno())
+
+
+def execute(specs: list[RunSpec], jobs: int, ray_address: str | None) -> Iterator[list[dict[str, Any]]]:
+    """Run the specs in parallel: local processes (one fresh process per run), or Ray tasks on a cluster."""
+    if ray_address:
+        import ray
+
+        ray.init(address=ray_address)
+        remote = ray.remote(num_cpus=1)(run_one)
+        pending = [remote.remote(spec) for spec in specs]
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(ready[0])
+        return
+    if jobs == 1:
+        for spec in specs:
+            yield run_one(spec)
+        return
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"), max_tasks_per_child=1) as pool:
+        futures = [pool.submit(run_one, spec) for spec in specs]
+        for future in as_completed(futures):
+            yield future.result()
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--mode", choices=MODES, default="quick")
+    parser.add_argument("--tasks", nargs="+", choices=list(TASKS), default=None)
+    parser.add_argument("--algos", nargs="+", choices=ALGORITHM_NAMES, default=list(ALGORITHM_NAMES))
+    parser.add_argument("--labelers", nargs="+", default=None, help="expert, noisy")
+    parser.add_argument("--budgets", nargs="+", type=int, default=None, help="label budgets (max_labels)")
+    parser.add_argument("--seeds", nargs="+", type=int, default=None)
+    parser.add_argument("--out", type=pathlib.Path, default=None)
+    parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="parallel runs on this machine")
+    parser.add_argument("--ray-address", default=None, help="run on a Ray cluster: ray.init(address=...)")
+    args = parser.parse_args(argv)
+
+    defaults = {
+        "smoke": (["cartpole-zero"], ["expert"], [200], [0]),
+        "quick": (["cartpole-zero"], ["expert", "noisy"], [300], [0, 1, 2]),
+        "full": (["cartpole-zero", "highway-fast"], ["expert", "noisy"], [500], [0, 1, 2]),
+    }[args.mode]
+    tasks = args.tasks or defaults[0]
+    labelers = args.labelers or defaults[1]
+    budgets = args.budgets or defaults[2]
+    seeds = args.seeds if args.seeds is not None else defaults[3]
+    out = args.out or pathlib.Path(__file__).parent / "results" / f"{args.mode}.csv"
+
+    specs = matrix(args.mode, tasks, args.algos, labelers, budgets, seeds)
+    todo = prepare_csv(out, specs)
+    print(f"{len(specs)} runs in the matrix, {len(specs) - len(todo)} already finished in {out}, {len(todo)} to run")
+    from tqdm.rich import tqdm
+
+    with tqdm(total=len(todo), desc="runs") as progress:
+        for rows in execute(todo, args.jobs, args.ray_address):
+            append_rows(out, rows)
+            progress.update(1)
+    print(f"results: {out}")
+
+
+if __name__ == "__main__":
+    main()

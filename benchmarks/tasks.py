@@ -1,0 +1,200 @@
+"""The benchmark's tasks, algorithms and labelers, sized for a 2-core CPU.
+
+A task bundles the training env (the agent sees the proxy reward), the scripted expert behind the labelers, and
+the hyperparameters every algorithm shares on it, so that algorithms differ only in how they use the labels.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+from stable_baselines3 import DQN
+
+from sb3_icopro import PVP, RLIF, DQfD, ICoPro
+from sb3_icopro.experts import CartPoleExpert, ScriptedExpert
+from sb3_icopro.labelers import Labeler, OracleLabeler
+
+MODES = ("smoke", "quick", "full")
+
+
+@dataclass(frozen=True)
+class Task:
+    """One benchmark task.
+
+    :param name: short name used in results
+    :param make_env: seed -> a training env whose reward is the proxy and whose ``info`` carries the true reward
+    :param make_expert: the scripted expert the labelers are built from
+    :param policy: SB3 policy name
+    :param hyperparams: keyword arguments shared by every algorithm on this task
+    :param timesteps: env steps of one run, per mode
+    :param eval_every: env steps between evaluations, per mode
+    :param eval_episodes: episodes per evaluation, per mode
+    :param cost: what one run costs here, for the docs
+    """
+
+    name: str
+    make_env: Callable[[int], gym.Env]
+    make_expert: Callable[[], ScriptedExpert]
+    policy: str
+    hyperparams: dict[str, Any]
+    timesteps: dict[str, int]
+    eval_every: dict[str, int]
+    eval_episodes: dict[str, int]
+    cost: str = ""
+    dqn_hyperparams: dict[str, Any] = field(default_factory=dict)
+
+
+def _cartpole_env(seed: int) -> gym.Env:
+    from sb3_icopro.envs.cartpole import make_cartpole_zero_proxy
+
+    return make_cartpole_zero_proxy()
+
+
+def _highway_env(seed: int) -> gym.Env:
+    from sb3_icopro.envs.highway import make_highway_env
+
+    return make_highway_env(fast=True, proxy="lane_change_proxy")
+
+
+def _highway_expert() -> ScriptedExpert:
+    from sb3_icopro.experts.highway import HighwayRuleDriver
+
+    return HighwayRuleDriver()
+
+
+def _pong_env(seed: int) -> gym.Env:
+    from sb3_icopro.envs.atari import make_atari_env
+
+    return make_atari_env("PongNoFrameskip-v4", ram_in_info=True, frame_stack=4)
+
+
+def _pong_expert() -> ScriptedExpert:
+    from sb3_icopro.experts.pong import PongRamExpert
+
+    return PongRamExpert()
+
+
+TASKS: dict[str, Task] = {
+    "cartpole-zero": Task(
+        name="cartpole-zero",
+        make_env=_cartpole_env,
+        make_expert=CartPoleExpert,
+        policy="MlpPolicy",
+        hyperparams=dict(
+            steps_per_iteration=500,
+            segment_length=10,
+            queries_per_iteration=10,
+            propagation_recent_iterations=10,
+            n_steps=5,
+            buffer_size=20_000,
+        ),
+        timesteps={"smoke": 1000, "quick": 5000, "full": 10_000},
+        eval_every={"smoke": 500, "quick": 1000, "full": 1000},
+        eval_episodes={"smoke": 2, "quick": 5, "full": 10},
+        cost="CartPole-v1 with a proxy reward of 0: ~10 s per 5k-step run",
+    ),
+    "highway-fast": Task(
+        name="highway-fast",
+        make_env=_highway_env,
+        make_expert=_highway_expert,
+        policy="MlpPolicy",
+        hyperparams=dict(
+            steps_per_iteration=500,
+            segment_length=10,
+            queries_per_iteration=10,
+            propagation_recent_iterations=100,
+            n_steps=20,
+            buffer_size=50_000,
+            finetune_max_epochs=500,
+        ),
+        timesteps={"smoke": 500, "quick": 3000, "full": 6000},
+        eval_every={"smoke": 500, "quick": 1000, "full": 1000},
+        eval_episodes={"smoke": 1, "quick": 5, "full": 10},
+        cost="highway-fast-v0 (~40 env steps/s here): ~3-5 min per 6k-step run with evaluation",
+    ),
+    "pong": Task(
+        name="pong",
+        make_env=_pong_env,
+        make_expert=_pong_expert,
+        policy="CnnPolicy",
+        hyperparams=dict(
+            steps_per_iteration=2000,
+            segment_length=25,
+            queries_per_iteration=20,
+            propagation_recent_iterations=5,
+            n_steps=20,
+            buffer_size=30_000,
+            labeled_buffer_size=20_000,
+            finetune_max_epochs=200,
+            gradient_steps=100,
+        ),
+        timesteps={"smoke": 2000, "quick": 10_000, "full": 30_000},
+        eval_every={"smoke": 2000, "quick": 5000, "full": 10_000},
+        eval_episodes={"smoke": 1, "quick": 2, "full": 3},
+        cost="PongNoFrameskip-v4, Nature CNN on CPU: ~15-25 min per 30k-step run",
+    ),
+}
+
+
+@dataclass(frozen=True)
+class Algo:
+    """An algorithm of the benchmark: its class and the flags that make it what it is."""
+
+    cls: type
+    kwargs: dict[str, Any] = field(default_factory=dict)
+    uses_labels: bool = True
+
+
+ALGOS: dict[str, Algo] = {
+    "icopro": Algo(ICoPro),
+    "icopro-no-finetune": Algo(ICoPro, {"use_finetune": False}),
+    "icopro-no-pseudo": Algo(ICoPro, {"use_pseudo_labels": False}),
+    "dqfd": Algo(DQfD),
+    "pvp": Algo(PVP),
+    "rlif": Algo(RLIF, {"n_steps": 1}),
+    "dqn": Algo(DQN, uses_labels=False),
+}
+# Not trained: the labeler's own policy, evaluated like the others.
+LABELER_AS_POLICY = "labeler"
+ALGORITHM_NAMES = (*ALGOS, LABELER_AS_POLICY)
+
+ICOPRO_ONLY = {"use_finetune", "use_pseudo_labels", "finetune_max_epochs", "finetune_target_accuracy"}
+
+
+def make_labeler(name: str, expert: ScriptedExpert) -> Labeler:
+    """``expert``: the scripted expert, one correction per segment; ``noisy``: the same, 30% random corrections."""
+    oracle = OracleLabeler(expert, corrections_per_segment=1)
+    if name == "expert":
+        return oracle
+    if name == "noisy":
+        from sb3_icopro.labelers import NoisyLabeler
+
+        return NoisyLabeler(oracle, random_action_prob=0.3)
+    raise ValueError(f"Unknown labeler {name!r}: expected 'expert' or 'noisy'")
+
+
+def algo_kwargs(task: Task, algo: Algo) -> dict[str, Any]:
+    """The constructor arguments of ``algo`` on ``task``."""
+    if algo.cls is DQN:
+        # DQN on the proxy reward: same network, learning rate, batch and replay as the others, with DQN's own
+        # exploration schedule (epsilon 0.001 from the start and no labels would leave it no exploration at all).
+        shared = task.hyperparams
+        return dict(
+            buffer_size=shared.get("buffer_size", 100_000),
+            learning_rate=1e-4,
+            batch_size=128,
+            learning_starts=min(1000, shared["steps_per_iteration"]),
+            target_update_interval=shared["steps_per_iteration"],
+            train_freq=4,
+            gradient_steps=1,
+            n_steps=shared.get("n_steps", 1) if shared.get("n_steps", 1) > 1 else 1,
+            exploration_fraction=0.2,
+            **task.dqn_hyperparams,
+        )
+    kwargs = {**task.hyperparams, **algo.kwargs}
+    if not issubclass(algo.cls, ICoPro):
+        kwargs = {key: value for key, value in kwargs.items() if key not in ICOPRO_ONLY}
+    return kwargs
