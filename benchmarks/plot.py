@@ -53,8 +53,10 @@ def plot(frame: pd.DataFrame, out: pathlib.Path) -> list[pathlib.Path]:
             summary = curves(task_frame, x)
             for variant, rows in summary.groupby("variant"):
                 rows = rows.sort_values("x")
-                style = "--" if variant.startswith("labeler") else "-"
-                axis.plot(rows["x"], rows["true_return"], style, marker="o", markersize=3, label=variant)
+                if variant.startswith("labeler"):  # not trained: its score is a level to reach
+                    axis.axhline(rows["true_return"].mean(), linestyle="--", color="black", alpha=0.6, label=variant)
+                    continue
+                axis.plot(rows["x"], rows["true_return"], marker="o", markersize=3, label=variant)
                 axis.fill_between(rows["x"], rows["true_return"] - rows["ci"], rows["true_return"] + rows["ci"], alpha=0.15)
             axis.set_xlabel(label)
             axis.set_ylabel("true return")

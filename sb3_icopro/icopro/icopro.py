@@ -70,6 +70,7 @@ class ICoPro(CorrectiveDQN):
         self.use_pseudo_labels = use_pseudo_labels
         self.use_td = use_td
         self.margin = margin
+        self.n_finetune_updates = 0
         if _init_setup_model:
             self._setup_model()
 
@@ -114,10 +115,12 @@ class ICoPro(CorrectiveDQN):
                 n_correct += int((q_values.argmax(dim=1) == label_actions).sum())
                 losses.append(loss.item())
                 self._gradient_step(optimizer, loss)
+                self.n_finetune_updates += 1
             accuracy = n_correct / len(labels)
         self.logger.record("train/finetune_loss", float(np.mean(losses)))
         self.logger.record("train/finetune_accuracy", accuracy)
         self.logger.record("train/finetune_epochs", epoch)
+        self.logger.record("train/finetune_n_updates", self.n_finetune_updates, exclude="tensorboard")
 
     def propagation_loss(self, batch: PropagationBatch) -> dict[str, th.Tensor]:
         """TD (1-step and n-step) + w_L * margin(labels) + w_T * margin(pseudo-labels)."""
