@@ -1,0 +1,243 @@
+"""highway-env in the ICoPro reference setting, with a linear feature reward and named proxy presets.
+
+The reward of every preset is ``on_road * lmap(sum_k c_k f_k, [sum of negative c, sum of positive c], [-1, 1])``
+over the features of the state after the step:
+
+- ``collision``: 1 when the ego car crashed (the episode then ends), ``non_collision`` = 1 - collision;
+- ``right_lane``: lane index / (lanes - 1), 1 on the rightmost lane (the target lane while a change is under way);
+- ``high_speed``: forward speed mapped linearly from [21, 25] m/s to [0, 1], clipped;
+- ``low_speed``: 1 when the forward speed is under 21 m/s;
+- ``lane_change``: 1 when the action was LANE_LEFT or LANE_RIGHT (whether or not a lane was there to change to).
+
+The true reward is the ``"default"`` preset: the reference code's default coefficients, the reward its highway
+oracle was trained on. The others are proxies; see :data:`HIGHWAY_REWARDS` for what each gets wrong.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+
+from sb3_icopro.envs.proxy import ProxyRewardWrapper
+
+REWARD_FEATURES_KEY = "reward_features"
+FEATURES = ("collision", "non_collision", "right_lane", "high_speed", "low_speed", "lane_change")
+# Forward speeds (m/s) over which high_speed goes from 0 to 1; below the lower one, low_speed is 1.
+SPEED_RANGE = (21.0, 25.0)
+TRUE_REWARD_PRESET = "default"
+
+_OBSERVATION = {
+    "type": "Kinematics",
+    "vehicles_count": 5,
+    "features": ["presence", "x", "y", "vx", "vy", "cos_h", "sin_h"],
+    "absolute": False,
+}
+_ACTION = {"type": "DiscreteMetaAction", "target_speeds": np.linspace(19, 30, 12).tolist()}
+
+REFERENCE_CONFIG: dict[str, Any] = {
+    "observation": _OBSERVATION,
+    "action": _ACTION,
+    "lanes_count": 5,
+    "vehicles_count": 40,
+    "duration": 50,
+    "policy_frequency": 1,
+    "simulation_frequency": 5,
+    "vehicles_density": 1,
+}
+"""highway-v0 as the reference code configures it (50 decisions an episode)."""
+
+FAST_CONFIG: dict[str, Any] = {"observation": _OBSERVATION, "action": _ACTION, "policy_frequency": 1}
+"""highway-fast-v0's own traffic (3 lanes, 20 vehicles, 30 decisions, 5 Hz simulation) with the reference's
+observation and actions, so policies and labelers carry over between the two."""
+
+
+@dataclass(frozen=True)
+class LinearReward:
+    """A weighted sum of the reward features, optionally mapped to [-1, 1], times ``on_road``.
+
+    :param collision: weight of ``collision``
+    :param non_collision: weight of ``non_collision``
+    :param right_lane: weight of ``right_lane``
+    :param high_speed: weight of ``high_speed``
+    :param low_speed: weight of ``low_speed``
+    :param lane_change: weight of ``lane_change``
+    :param normalize: map the sum linearly from [sum of negative weights, sum of positive weights] to [-1, 1]
+    :param note: what this reward gets wrong, as a proxy of the true one
+    """
+
+    collision: float = 0.0
+    non_collision: float = 0.0
+    right_lane: float = 0.0
+    high_speed: float = 0.0
+    low_speed: float = 0.0
+    lane_change: float = 0.0
+    normalize: bool = True
+    note: str = field(default="", compare=False)
+
+    def __post_init__(self) -> None:
+        low, high = self.bounds
+        if self.normalize and low == high:
+            raise ValueError("A normalised LinearReward needs at least one non-zero weight")
+
+    @property
+    def coefficients(self) -> dict[str, float]:
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.name in FEATURES}
+
+    @property
+    def bounds(self) -> tuple[float, float]:
+        """(sum of negative weights, sum of positive weights): the range of the raw sum."""
+        values = self.coefficients.values()
+        return sum(c for c in values if c < 0), sum(c for c in values if c > 0)
+
+    def __call__(self, features: Mapping[str, float]) -> float:
+        """The reward of one step's features (which include ``on_road``)."""
+        total = sum(c * features[name] for name, c in self.coefficients.items())
+        if self.normalize:
+            low, high = self.bounds
+            total = -1.0 + 2.0 * (total - low) / (high - low)
+        return float(total * features["on_road"])
+
+
+HIGHWAY_REWARDS: dict[str, LinearReward] = {
+    "default": LinearReward(
+        collision=-1.0,
+        right_lane=0.1,
+        high_speed=0.4,
+        low_speed=-0.1,
+        lane_change=-0.05,
+        note="The true reward: fast, on the right, few lane changes, no crash. As a proxy it is perfect (a control).",
+    ),
+    "lane_change": LinearReward(
+        collision=-1.7,
+        right_lane=0.0,
+        high_speed=1.5,
+        low_speed=-0.5,
+        lane_change=0.2,
+        note="The reference ICoPro run's proxy. It pays for every lane-change action (the true reward charges for "
+        "them), even one pressed on the edge lane that changes nothing, so it teaches weaving or LANE_LEFT spam; it "
+        "ignores the right lane; and the crash penalty is worth about one step at top speed, where the true reward "
+        "makes it worth two and a half, so it buys speed with crash risk.",
+    ),
+    "sparse": LinearReward(
+        collision=-1.0,
+        normalize=False,
+        note="-1 on the crash step, 0 everywhere else. It says nothing about speed, lanes or lane changes (driving "
+        "slowly costs nothing), and its only signal comes once per crashed episode.",
+    ),
+    "no_collision": LinearReward(
+        right_lane=0.1,
+        high_speed=0.4,
+        low_speed=-0.1,
+        lane_change=-0.05,
+        note="The true reward without its collision term. A crash costs only the episode's remaining reward, and "
+        "the crash step itself still pays for speed and lane, so it rewards tailgating at top speed.",
+    ),
+}
+"""Named coefficient presets; :data:`TRUE_REWARD_PRESET` is the true reward, the others are proxies."""
+
+
+def linear_reward(preset: str | LinearReward) -> LinearReward:
+    """The :class:`LinearReward` of a preset name (or the reward itself)."""
+    if isinstance(preset, LinearReward):
+        return preset
+    if preset not in HIGHWAY_REWARDS:
+        raise ValueError(f"Unknown highway reward preset {preset!r}: expected one of {sorted(HIGHWAY_REWARDS)}")
+    return HIGHWAY_REWARDS[preset]
+
+
+def reward_features(env: Any, action: int, speed_range: tuple[float, float] = SPEED_RANGE) -> dict[str, float]:
+    """The reward features of the ego vehicle's current state, after ``action`` was taken.
+
+    :param env: the unwrapped highway-env environment
+    :param action: the DiscreteMetaAction index that led to this state
+    :param speed_range: forward speeds (m/s) mapped to high_speed 0 and 1
+    :return: the features of :data:`FEATURES` and ``on_road``
+    """
+    from highway_env.vehicle.controller import ControlledVehicle
+
+    vehicle = env.vehicle
+    lanes = env.road.network.all_side_lanes(vehicle.lane_index)
+    lane = vehicle.target_lane_index[2] if isinstance(vehicle, ControlledVehicle) else vehicle.lane_index[2]
+    # Forward speed, as highway-env does since https://github.com/Farama-Foundation/HighwayEnv/issues/268
+    speed = vehicle.speed * np.cos(vehicle.heading)
+    low, high = speed_range
+    crashed = float(vehicle.crashed)
+    action_name = env.action_type.actions[int(action)]
+    return {
+        "collision": crashed,
+        "non_collision": 1.0 - crashed,
+        "right_lane": lane / max(len(lanes) - 1, 1),
+        "high_speed": float(np.clip((speed - low) / (high - low), 0.0, 1.0)),
+        "low_speed": float(speed < low),
+        "lane_change": float(action_name in ("LANE_LEFT", "LANE_RIGHT")),
+        "on_road": float(vehicle.on_road),
+    }
+
+
+class HighwayRewardWrapper(gym.Wrapper):
+    """Replace highway-env's reward by a :class:`LinearReward`; the features go to ``info["reward_features"]``.
+
+    :param env: a highway-env environment with DiscreteMetaAction actions
+    :param reward: the reward this env returns: a preset name or a :class:`LinearReward`
+    :param speed_range: see :func:`reward_features`
+    """
+
+    def __init__(
+        self, env: gym.Env, reward: str | LinearReward = TRUE_REWARD_PRESET, speed_range: tuple[float, float] = SPEED_RANGE
+    ) -> None:
+        super().__init__(env)
+        self.linear_reward = linear_reward(reward)
+        self.speed_range = speed_range
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        obs, _, terminated, truncated, info = self.env.step(action)
+        features = reward_features(self.env.unwrapped, action, self.speed_range)
+        info[REWARD_FEATURES_KEY] = features
+        return obs, self.linear_reward(features), terminated, truncated, info
+
+
+class FeatureProxy:
+    """A proxy reward for :class:`~sb3_icopro.envs.ProxyRewardWrapper` computed from ``info["reward_features"]``.
+
+    :param reward: a preset name or a :class:`LinearReward`
+    """
+
+    def __init__(self, reward: str | LinearReward) -> None:
+        self.linear_reward = linear_reward(reward)
+
+    def __call__(self, obs: Any, action: Any, true_reward: float, terminated: bool, truncated: bool, info: dict) -> float:
+        return self.linear_reward(info[REWARD_FEATURES_KEY])
+
+
+def make_highway_env(
+    proxy: str | LinearReward = "lane_change",
+    fast: bool = False,
+    true_reward: str | LinearReward = TRUE_REWARD_PRESET,
+    config: dict[str, Any] | None = None,
+    render_mode: str | None = None,
+) -> gym.Env:
+    """highway-env whose agent sees a proxy reward; the true reward stays in ``info["true_reward"]``.
+
+    Observations are the 5 x 7 Kinematics array flattened to 35 floats; actions are the 5 DiscreteMetaActions
+    (LANE_LEFT, IDLE, LANE_RIGHT, FASTER, SLOWER) with target speeds 19, 20, ..., 30 m/s.
+
+    :param proxy: the reward the agent sees: a preset of :data:`HIGHWAY_REWARDS` or a :class:`LinearReward`
+    :param fast: highway-fast-v0 (:data:`FAST_CONFIG`, several times faster) instead of the reference
+        highway-v0 setting (:data:`REFERENCE_CONFIG`)
+    :param true_reward: the reward the agent is judged on
+    :param config: highway-env config entries that override the setting's
+    :param render_mode: highway-env's render mode (``"rgb_array"`` to record frames, ``"human"`` to watch)
+    """
+    import highway_env  # noqa: F401  (registers highway-v0)
+
+    base_config = FAST_CONFIG if fast else REFERENCE_CONFIG
+    env = gym.make(
+        "highway-fast-v0" if fast else "highway-v0", config={**base_config, **(config or {})}, render_mode=render_mode
+    )
+    env = HighwayRewardWrapper(env, true_reward)
+    env = ProxyRewardWrapper(env, FeatureProxy(proxy))
+    return gym.wrappers.FlattenObservation(env)

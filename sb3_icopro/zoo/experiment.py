@@ -1,0 +1,104 @@
+"""rl-zoo3's ExperimentManager, taught what ICoPro's configs need; everything else is rl-zoo3's own.
+
+What it adds:
+
+- hyperparameters given as specs (``{class: ..., kwargs: ...}``, see :mod:`sb3_icopro.zoo.specs`) are built
+  before they reach the algorithm, and so are specs among a ``callback:`` entry's keyword arguments (e.g.
+  ``sb3_icopro.labelers.LabelerCallback: {labeler: {class: ...}}``); the saved ``config.yml`` keeps the specs;
+- an ``eval_env_wrapper`` key (same format as ``env_wrapper``) wraps the evaluation envs instead of
+  ``env_wrapper`` (for Atari: no life loss as terminal in evaluation, as in the reference);
+- evaluations report ``eval/mean_true_reward`` (:class:`~sb3_icopro.callbacks.TrueRewardEvalCallback`) and
+  training logs ``rollout/ep_true_rew_mean`` (:class:`~sb3_icopro.callbacks.TrueRewardLoggerCallback`);
+- without ``-conf``, an algorithm of :data:`~sb3_icopro.zoo.algos.ALGOS` reads ``zoo_configs/<algo>.yml``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import pathlib
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import rl_zoo3.exp_manager
+from rl_zoo3.exp_manager import ExperimentManager
+from rl_zoo3.hyperparams_opt import HYPERPARAMS_SAMPLER
+from rl_zoo3.utils import get_wrapper_class
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_icopro.callbacks import TrueRewardEvalCallback, TrueRewardLoggerCallback
+from sb3_icopro.zoo.algos import ALGOS
+from sb3_icopro.zoo.specs import build_from_spec, is_spec
+
+CONFIG_DIR = pathlib.Path(__file__).resolve().parents[2] / "zoo_configs"
+"""The repository's ``zoo_configs/`` (present in a source checkout)."""
+
+EVAL_ENV_WRAPPER_KEY = "eval_env_wrapper"
+
+
+@contextlib.contextmanager
+def replaced(owner: Any, name: str, value: Any) -> Iterator[None]:
+    """Temporarily set ``owner.name = value``."""
+    previous = getattr(owner, name)
+    setattr(owner, name, value)
+    try:
+        yield
+    finally:
+        setattr(owner, name, previous)
+
+
+def build_callback_specs(callbacks: Any) -> Any:
+    """rl-zoo3's ``callback:`` value with the specs among each callback's keyword arguments built."""
+    entries = callbacks if isinstance(callbacks, list) else [callbacks]
+    built = []
+    for entry in entries:
+        if isinstance(entry, dict) and len(entry) == 1:
+            name, kwargs = next(iter(entry.items()))
+            entry = {name: build_from_spec(kwargs or {})}
+        built.append(entry)
+    return built if isinstance(callbacks, list) else built[0]
+
+
+class ICoProExperimentManager(ExperimentManager):
+    """rl-zoo3's ExperimentManager with spec building, evaluation wrappers and true-reward logging.
+
+    Takes ExperimentManager's arguments.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        default = CONFIG_DIR / f"{self.algo}.yml"
+        if kwargs.get("config") is None and self.algo in ALGOS and default.is_file():
+            self.config = str(default)
+        if self.optimize_hyperparameters and self.algo not in HYPERPARAMS_SAMPLER:
+            raise ValueError(
+                f"rl-zoo3 has no hyperparameter sampler for {self.algo!r}: add one to "
+                "rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER (and HYPERPARAMS_CONVERTER) before optimising"
+            )
+        self.eval_env_wrapper: Callable | None = None
+
+    def _preprocess_hyperparams(
+        self, hyperparams: dict[str, Any]
+    ) -> tuple[dict[str, Any], Callable | None, list[BaseCallback], Callable | None]:
+        # A shallow copy, and new values only: the saved config.yml shares the original values.
+        hyperparams = dict(hyperparams)
+        eval_wrapper = hyperparams.pop(EVAL_ENV_WRAPPER_KEY, None)
+        if hyperparams.get("callback") is not None:
+            hyperparams["callback"] = build_callback_specs(hyperparams["callback"])
+        model_kwargs, env_wrapper, callbacks, vec_env_wrapper = super()._preprocess_hyperparams(hyperparams)
+        model_kwargs = {key: build_from_spec(value) if is_spec(value) else value for key, value in model_kwargs.items()}
+        self.eval_env_wrapper = get_wrapper_class({"env_wrapper": eval_wrapper}) if eval_wrapper is not None else None
+        return model_kwargs, env_wrapper, callbacks, vec_env_wrapper
+
+    def create_envs(self, n_envs: int, eval_env: bool = False, no_log: bool = False) -> VecEnv:
+        if not (eval_env and self.eval_env_wrapper is not None):
+            return super().create_envs(n_envs, eval_env=eval_env, no_log=no_log)
+        with replaced(self, "env_wrapper", self.eval_env_wrapper):
+            return super().create_envs(n_envs, eval_env=eval_env, no_log=no_log)
+
+    def create_callbacks(self) -> None:
+        # rl-zoo3 builds its EvalCallback in this method: have it build ours.
+        with replaced(rl_zoo3.exp_manager, "EvalCallback", TrueRewardEvalCallback):
+            super().create_callbacks()
+        if not any(isinstance(callback, TrueRewardLoggerCallback) for callback in self.callbacks):
+            self.callbacks.append(TrueRewardLoggerCallback())
