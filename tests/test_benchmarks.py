@@ -1,0 +1,68 @@
+"""The benchmark harness must not rot: its smoke mode runs every algorithm and writes the documented schema."""
+
+import csv
+import json
+import pathlib
+import subprocess
+import sys
+
+BENCHMARKS = pathlib.Path(__file__).resolve().parent.parent / "benchmarks"
+sys.path.insert(0, str(BENCHMARKS))
+
+from run import FIELDS  # noqa: E402
+from tasks import ALGORITHM_NAMES  # noqa: E402
+
+
+def run(*args: str) -> str:
+    result = subprocess.run([sys.executable, *args], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-3000:]
+    return result.stdout
+
+
+def test_smoke_mode_runs_every_algorithm_and_resumes(tmp_path):
+    out = tmp_path / "smoke.csv"
+    run(str(BENCHMARKS / "run.py"), "--mode", "smoke", "--out", str(out), "--jobs", "2")
+    with open(out, newline="") as file:
+        reader = csv.DictReader(file)
+        assert reader.fieldnames == FIELDS
+        rows = list(reader)
+    assert {row["algo"] for row in rows} == set(ALGORITHM_NAMES)
+    assert all(int(row["env_steps"]) > 0 and float(row["wall_seconds"]) >= 0 for row in rows)
+    labeled = [row for row in rows if row["algo"] not in ("dqn", "labeler")]
+    assert all(int(row["labels_used"]) > 0 for row in labeled)
+    assert {row["env_steps"] for row in rows if row["algo"] == "icopro"} == {"500", "1000"}
+    # A second call finds every run finished and leaves the results as they were.
+    before = out.read_text()
+    assert "0 to run" in run(str(BENCHMARKS / "run.py"), "--mode", "smoke", "--out", str(out))
+    assert out.read_text() == before
+
+    figures = tmp_path / "figures"
+    table = run(str(BENCHMARKS / "plot.py"), str(out), "--out", str(figures), "--table")
+    assert (figures / "benchmark_cartpole-zero.png").stat().st_size > 10_000
+    assert all(f"| {name}" in table for name in ("icopro (expert)", "dqn", "pvp (expert)", "labeler (expert)"))
+
+
+def test_interrupted_run_is_made_again(tmp_path):
+    out = tmp_path / "partial.csv"
+    header = ",".join(FIELDS)
+    # A run that stopped after its first evaluation (the smoke task ends at 1000 steps).
+    partial = "cartpole-zero,pvp,expert,200,0,500,10,10,9.5,0.5,0.0,1.0,300.0,abc"
+    out.write_text(f"{header}\n{partial}\n")
+    stdout = run(str(BENCHMARKS / "run.py"), "--mode", "smoke", "--algos", "pvp", "--out", str(out))
+    assert "1 to run" in stdout
+    rows = list(csv.DictReader(out.read_text().splitlines()))
+    assert [row["env_steps"] for row in rows] == ["500", "1000"] and rows[0]["commit"] != "abc"
+
+
+def test_cost_benchmark_reports_ratios(tmp_path):
+    out = tmp_path / "cost.json"
+    run(str(BENCHMARKS / "cost.py"), "--task", "cartpole", "--iterations", "1", "--gradient-steps", "20", "--out", str(out))
+    report = json.loads(out.read_text())
+    assert report["dqn"]["gradient_steps"] == report["icopro"]["gradient_steps"] == 20
+    assert set(report["icopro"]["phase_seconds"]) == {
+        "query_labels",
+        "finetune_phase",
+        "sync_target_network",
+        "propagation_phase",
+    }
+    assert report["ratio_icopro_over_dqn"]["seconds_per_gradient_step"] > 0
