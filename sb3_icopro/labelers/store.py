@@ -81,6 +81,7 @@ CREATE TABLE pending_writes (
     id INTEGER PRIMARY KEY,
     run_id TEXT NOT NULL,
     pid INTEGER NOT NULL,
+    pid_start TEXT,
     started_at REAL NOT NULL,
     query_keys TEXT NOT NULL
 );
@@ -163,7 +164,18 @@ class InterruptedWrite:
     query_keys: tuple[tuple[int, int], ...]
 
 
-def _process_alive(pid: int) -> bool:
+def _start_time(pid: int) -> str | None:
+    """When process ``pid`` started (Linux: clock ticks since boot), so that a reused pid is not taken for it."""
+    try:
+        stat = pathlib.Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    return stat.rsplit(")", 1)[-1].split()[19]
+
+
+def _writer_alive(pid: int, started: str | None) -> bool:
+    if started is not None and pathlib.Path("/proc/self/stat").exists():
+        return _start_time(pid) == started
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -276,7 +288,7 @@ class LabelStore:
                 raise LabelStoreError(
                     f"{self.path}: label store schema version {version[0]}, this version of sb3-icopro reads {SCHEMA_VERSION}"
                 )
-        except sqlite3.DatabaseError as error:
+        except (sqlite3.DatabaseError, UnicodeDecodeError) as error:
             connection.close()
             raise self._corrupt(f"damaged or not a label store ({error})") from error
         except LabelStoreError:
@@ -300,7 +312,7 @@ class LabelStore:
     def _rows(self, sql: str, parameters: Sequence[Any] = ()) -> list[tuple[Any, ...]]:
         try:
             return self._connection.execute(sql, parameters).fetchall()
-        except sqlite3.DatabaseError as error:
+        except (sqlite3.DatabaseError, UnicodeDecodeError) as error:
             raise self._corrupt(f"damaged ({error})") from error
 
     def _row(self, sql: str, parameters: Sequence[Any] = ()) -> tuple[Any, ...] | None:
@@ -330,8 +342,8 @@ class LabelStore:
         try:
             # The intent is committed first, so a writer killed mid-batch leaves a trace that is reported.
             pending = connection.execute(
-                "INSERT INTO pending_writes (run_id, pid, started_at, query_keys) VALUES (?, ?, ?, ?)",
-                (self.run_id, os.getpid(), time.time(), keys),
+                "INSERT INTO pending_writes (run_id, pid, pid_start, started_at, query_keys) VALUES (?, ?, ?, ?, ?)",
+                (self.run_id, os.getpid(), _start_time(os.getpid()), time.time(), keys),
             ).lastrowid
             connection.execute("BEGIN IMMEDIATE")
             try:
@@ -502,11 +514,11 @@ class LabelStore:
 
     def interrupted_writes(self) -> list[InterruptedWrite]:
         """Writes begun by a process that died before committing them (their answers are not in the store)."""
-        rows = self._rows("SELECT run_id, pid, started_at, query_keys FROM pending_writes ORDER BY id")
+        rows = self._rows("SELECT run_id, pid, pid_start, started_at, query_keys FROM pending_writes ORDER BY id")
         return [
             InterruptedWrite(run_id, pid, started_at, tuple((int(i), int(s)) for i, s in json.loads(keys)))
-            for run_id, pid, started_at, keys in rows
-            if pid != os.getpid() and not _process_alive(pid)
+            for run_id, pid, pid_start, started_at, keys in rows
+            if not _writer_alive(pid, pid_start)
         ]
 
     # -------------------------------------------------------------------------------------------------- salvage

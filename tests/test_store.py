@@ -1,0 +1,363 @@
+"""The label store: round trips, durability under SIGKILL, damage detection, replaying and reusing labels."""
+
+from __future__ import annotations
+
+import logging
+import os
+import select
+import signal
+import sqlite3
+import time
+
+import numpy as np
+import pytest
+from conftest import SMALL_ICOPRO, ScriptedLabeler, cartpole_zero_proxy
+from gymnasium import spaces
+
+from sb3_icopro import ICoPro
+from sb3_icopro.experts import CartPoleExpert
+from sb3_icopro.labelers import (
+    Correction,
+    Labeler,
+    LabelStore,
+    LabelStoreConflictError,
+    LabelStoreCorruptError,
+    LabelStoreError,
+    OracleLabeler,
+    PartialLabeler,
+    Query,
+    RecordedLabeler,
+    load_labels,
+)
+from sb3_icopro.labelers.store import SCHEMA_NAME
+
+ANSWERS = [Correction({1: 0}), Correction(), Correction(skipped=True), Correction({0: 1, 3: 2})]
+
+
+def make_query(iteration: int, segment: int, length: int = 6, shape: tuple[int, ...] = (3,), dtype=np.float32) -> Query:
+    rng = np.random.default_rng(1000 * iteration + segment)
+    return Query(
+        observations=(rng.normal(size=(length, *shape)) * 50).astype(dtype),
+        actions=rng.integers(0, 3, length),
+        rewards=np.zeros(length),
+        infos=[{}] * length,
+        iteration=iteration,
+        segment_index=segment,
+        buffer_positions=np.arange(length),
+        env_index=segment % 2,
+    )
+
+
+def fill(store: LabelStore, iterations: int = 3) -> list[tuple[Query, Correction]]:
+    recorded = []
+    for iteration in range(1, iterations + 1):
+        batch = [make_query(iteration, segment) for segment in range(len(ANSWERS))]
+        store.record(batch, ANSWERS, labeler_name="scripted")
+        recorded += list(zip(batch, ANSWERS, strict=True))
+    return recorded
+
+
+def test_round_trip_of_answers_and_labels(tmp_path):
+    path = tmp_path / "labels.sqlite"
+    with LabelStore(path, run_id="run-a") as store:
+        recorded = fill(store)
+    store = LabelStore(path, run_id="run-b")
+    assert store.runs() == ["run-a"] and store.n_answers("run-a") == 12 and store.n_answers("run-b") == 0
+    # Per iteration: 1 correction + 6 "all good" + 0 skipped + 2 corrections.
+    assert len(store) == 3 * 9
+    for query, correction in recorded:
+        answer = store.answer("run-a", query.iteration, query.segment_index)
+        assert answer is not None and answer.correction == correction and answer.labeler_name == "scripted"
+        np.testing.assert_array_equal(answer.agent_actions, query.actions)
+        assert answer.env_index == query.env_index
+    assert store.answer("run-a", 9, 0) is None and store.answer("run-b", 1, 0) is None
+    labels = list(store.labels())
+    expected = []
+    for query, correction in recorded:
+        steps = [] if correction.skipped else range(len(query)) if correction.all_good else sorted(correction.actions)
+        for step in steps:
+            action = correction.actions.get(step, int(query.actions[step]))
+            expected.append(
+                (query.iteration, query.segment_index, step, int(query.actions[step]), action, correction.all_good)
+            )
+    assert [(lb.iteration, lb.segment_index, lb.step, lb.agent_action, lb.action, lb.all_good) for lb in labels] == expected
+    for label in labels:
+        query = make_query(label.iteration, label.segment_index)
+        np.testing.assert_array_equal(label.observation, query.observations[label.step])
+        assert label.observation.dtype == np.float32 and label.run_id == "run-a"
+    assert [a.iteration for a in store.answers("run-a")] == [1] * 4 + [2] * 4 + [3] * 4
+    # The view a person can read with the sqlite3 shell.
+    rows = sqlite3.connect(path).execute("SELECT COUNT(*), MIN(labeler_name) FROM label_rows").fetchone()
+    assert rows == (27, "scripted")
+
+
+def test_dict_and_image_observations(tmp_path):
+    n = 4
+    query = Query(
+        observations={"image": np.arange(n * 6, dtype=np.uint8).reshape(n, 2, 3), "vector": np.ones((n, 2))},
+        actions=np.zeros(n, dtype=np.int64),
+        rewards=np.zeros(n),
+        infos=[{}] * n,
+        iteration=1,
+        segment_index=0,
+        buffer_positions=np.arange(n),
+    )
+    store = LabelStore(tmp_path / "s.sqlite")
+    store.record([query], [Correction({2: 1})], "x")
+    (label,) = store.labels()
+    assert isinstance(label.observation, dict)
+    np.testing.assert_array_equal(label.observation["image"], query.observations["image"][2])
+    assert label.observation["image"].dtype == np.uint8 and label.observation["vector"].dtype == np.float64
+    with pytest.raises(TypeError, match="no pickle"):
+        bad = Query(np.array([[{}]], dtype=object), np.zeros(1, int), np.zeros(1), [{}], 2, 0, np.arange(1))
+        store.record([bad], [Correction({0: 1})], "x")
+    assert store.n_answers() == 1  # the failed batch left nothing
+
+
+def test_recording_again_is_idempotent_and_a_different_answer_conflicts(tmp_path):
+    store = LabelStore(tmp_path / "s.sqlite", run_id="r")
+    batch = [make_query(1, 0), make_query(1, 1)]
+    store.record(batch, [Correction({0: 1}), Correction()], "x")
+    store.record(batch, [Correction({0: 1}), Correction()], "x")
+    assert store.n_answers() == 2 and len(store) == 7
+    with pytest.raises(LabelStoreConflictError, match="iteration 1, segment 1"):
+        store.record([make_query(1, 2), batch[1]], [Correction(), Correction({0: 2})], "x")
+    assert store.n_answers() == 2 and store.answer("r", 1, 2) is None  # all or nothing
+    assert store.interrupted_writes() == []
+
+
+# ------------------------------------------------------------------------------------------------------- damage
+def test_truncated_damaged_and_foreign_files_are_reported_and_left_alone(tmp_path):
+    path = tmp_path / "labels.sqlite"
+    with LabelStore(path, run_id="r") as store:
+        fill(store, iterations=20)
+    data = path.read_bytes()
+    cuts = [0, 50, 4096, len(data) // 2, len(data) - 4096, len(data) - 1]
+    for cut in cuts:
+        damaged = tmp_path / f"cut{cut}.sqlite"
+        damaged.write_bytes(data[:cut])
+        with pytest.raises(LabelStoreCorruptError, match=str(damaged)):
+            LabelStore(damaged)
+        assert damaged.read_bytes() == data[:cut]
+    (tmp_path / "notes.sqlite").write_text("not a database at all, just some text of more than a hundred bytes " * 3)
+    with pytest.raises(LabelStoreCorruptError, match="not an SQLite database"):
+        LabelStore(tmp_path / "notes.sqlite")
+    other = tmp_path / "other.sqlite"
+    sqlite3.connect(other).execute("CREATE TABLE t (x)").connection.commit()
+    with pytest.raises(LabelStoreCorruptError, match="missing tables"):
+        LabelStore(other)
+    newer = tmp_path / "newer.sqlite"
+    newer.write_bytes(data)
+    connection = sqlite3.connect(newer)
+    connection.execute("UPDATE schema SET version = 99 WHERE name = ?", (SCHEMA_NAME,))
+    connection.commit()
+    connection.close()
+    with pytest.raises(LabelStoreError, match="schema version 99"):
+        LabelStore(newer)
+
+
+def test_damage_inside_rows_is_found_never_returned(tmp_path):
+    path = tmp_path / "labels.sqlite"
+    with LabelStore(path, run_id="r") as store:
+        fill(store, iterations=5)
+    reference = LabelStore(path)
+    expected = [(lb.step, lb.action, lb.observation.tobytes(), lb.created_at) for lb in reference.labels()]
+    reference.close()
+    data = path.read_bytes()
+    rng = np.random.default_rng(0)
+    outcomes = {"detected": 0, "harmless": 0}
+    for _ in range(60):
+        flipped = bytearray(data)
+        flipped[int(rng.integers(len(data)))] ^= 1 << int(rng.integers(8))
+        damaged = tmp_path / "flipped.sqlite"
+        damaged.write_bytes(bytes(flipped))
+        try:
+            with LabelStore(damaged) as store:
+                got = [(lb.step, lb.action, lb.observation.tobytes(), lb.created_at) for lb in store.labels()]
+                list(store.answers())
+        except LabelStoreCorruptError as error:
+            assert str(damaged) in str(error)
+            outcomes["detected"] += 1
+            continue
+        assert got == expected  # a flip that is not detected changed nothing that is read
+        outcomes["harmless"] += 1
+    assert outcomes["detected"] >= 5
+
+
+def test_salvage_copies_what_is_intact(tmp_path):
+    path = tmp_path / "labels.sqlite"
+    with LabelStore(path, run_id="r") as store:
+        fill(store, iterations=3)
+    connection = sqlite3.connect(path)
+    (victim,) = connection.execute("SELECT label_id FROM observations ORDER BY label_id LIMIT 1 OFFSET 3").fetchone()
+    connection.execute("UPDATE observations SET data = zeroblob(length(data)) WHERE label_id = ?", (victim,))
+    connection.commit()
+    connection.close()
+    with LabelStore(path) as store, pytest.raises(LabelStoreCorruptError, match=f"label {victim} fails its checksum|of label"):
+        list(store.labels())
+    counts = LabelStore.salvage(path, tmp_path / "salvaged.sqlite")
+    assert counts == {"answers": 11, "dropped": 1}
+    salvaged = LabelStore(tmp_path / "salvaged.sqlite")
+    assert salvaged.runs() == ["r"] and len(salvaged) == 27 - 6  # the lost answer was an "all good" segment of 6
+
+
+# ----------------------------------------------------------------------------------------------------- SIGKILL
+_BIG = (8, 84, 84)  # about 56 kB per label, so that a batch takes long enough to be killed half-written
+_BIG_BASE = np.random.default_rng(0).integers(0, 256, (10, *_BIG), dtype=np.uint8)
+
+
+def big_query(iteration: int, segment: int) -> Query:
+    """A query of 10 large states, cheap to make (the child should spend its time writing, not generating)."""
+    return Query(
+        observations=_BIG_BASE + np.uint8((3 * iteration + segment) % 256),
+        actions=np.arange(10) % 3,
+        rewards=np.zeros(10),
+        infos=[{}] * 10,
+        iteration=iteration,
+        segment_index=segment,
+        buffer_positions=np.arange(10),
+    )
+
+
+def _writer(path: str, start: int, write_fd: int) -> None:
+    """Child process: record batch after batch; after each commit, acknowledge its iteration on the pipe."""
+    try:
+        store = LabelStore(path, run_id="killed", verify=False)
+        iteration = start
+        while True:
+            batch = [big_query(iteration, segment) for segment in range(3)]
+            store.record(batch, [Correction(), Correction({4: 1}), Correction()], "writer")
+            os.write(write_fd, f"{iteration}\n".encode())
+            iteration += 1
+    finally:
+        os._exit(1)
+
+
+def test_sigkill_mid_write_loses_no_acknowledged_label_and_reports_the_torn_write(tmp_path, caplog):
+    path = tmp_path / "labels.sqlite"
+    LabelStore(path).close()
+    rng = np.random.default_rng(0)
+    acknowledged: list[int] = []
+    last_acknowledged: dict[int, int] = {}  # writer pid -> the last iteration it acknowledged
+    for _ in range(25):
+        read_fd, write_fd = os.pipe()
+        start = acknowledged[-1] + 1 if acknowledged else 1
+        pid = os.fork()
+        if pid == 0:
+            os.close(read_fd)
+            _writer(str(path), start, write_fd)
+        os.close(write_fd)
+        # Let it acknowledge at least one batch, then kill it at a random moment.
+        buffer = b""
+        while b"\n" not in buffer:
+            ready, _, _ = select.select([read_fd], [], [], 30)
+            assert ready, "the writer acknowledged nothing in 30 s"
+            buffer += os.read(read_fd, 4096)
+        time.sleep(float(rng.uniform(0, 0.02)))
+        os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+        while chunk := os.read(read_fd, 4096):
+            buffer += chunk
+        os.close(read_fd)
+        acknowledged += [int(line) for line in buffer.decode().split()]
+        last_acknowledged[pid] = acknowledged[-1]
+    with caplog.at_level(logging.WARNING), LabelStore(path) as store:
+        answers = list(store.answers("killed"))
+        keys = [(answer.iteration, answer.segment_index) for answer in answers]
+        assert len(keys) == len(set(keys)), "an answer was stored twice"
+        iterations = {iteration for iteration, _ in keys}
+        assert set(acknowledged) <= iterations, "an acknowledged answer was lost"
+        # Whole batches only: each stored iteration has its 3 answers and their 10 + 1 + 10 labels.
+        assert all(keys.count((iteration, segment)) == 1 for iteration in iterations for segment in range(3))
+        labels = list(store.labels("killed"))
+        assert len(labels) == 21 * len(iterations)
+        for label in labels[:: max(1, len(labels) // 50)]:
+            expected = big_query(label.iteration, label.segment_index)
+            np.testing.assert_array_equal(label.observation, expected.observations[label.step])
+        # Kills that landed inside a batch are reported, with the queries that were not stored.
+        interrupted = store.interrupted_writes()
+    assert interrupted, "no kill landed mid-write: the test did not test what it should"
+    for write in interrupted:
+        # The batch a writer was killed in is the one after the last it acknowledged.
+        assert write.run_id == "killed" and write.pid in last_acknowledged
+        assert write.query_keys == tuple((last_acknowledged[write.pid] + 1, segment) for segment in range(3))
+    assert any("interrupted before committing" in record.getMessage() for record in caplog.records)
+
+
+# ---------------------------------------------------------------------------------------------------- replaying
+def test_recorded_labeler_answers_matching_queries_only(tmp_path, caplog):
+    store = LabelStore(tmp_path / "s.sqlite", run_id="r")
+    fill(store, iterations=1)
+    replay = RecordedLabeler(store)
+    assert replay.run_id == "r"
+    changed = make_query(1, 0)
+    changed = Query(**{**changed.__dict__, "actions": (changed.actions + 1) % 3})
+    asked = [make_query(1, 0), make_query(1, 1), make_query(1, 2), make_query(1, 3), changed, make_query(2, 0)]
+    with caplog.at_level(logging.INFO):
+        answers = replay.label(asked)
+    assert answers == [*ANSWERS, Correction(skipped=True), Correction(skipped=True)]
+    assert (replay.n_answered, replay.n_unanswered, replay.n_mismatched) == (4, 2, 1)
+    assert any("2 of 6 queries have no recorded answer" in record.getMessage() for record in caplog.records)
+    fallback = ScriptedLabeler(lambda q: Correction({0: 2}))
+    with_fallback = RecordedLabeler(store, run_id="r", fallback=fallback).label(asked)
+    assert with_fallback[4:] == [Correction({0: 2})] * 2 and with_fallback[:4] == ANSWERS
+    assert [q.key for q in fallback.seen] == [(1, 0), (2, 0)]
+
+
+def test_recorded_labeler_needs_to_know_which_run(tmp_path):
+    path = tmp_path / "s.sqlite"
+    with pytest.raises(ValueError, match="no recorded answers"):
+        RecordedLabeler(LabelStore(path))
+    fill(LabelStore(path, run_id="one"), iterations=1)
+    fill(LabelStore(path, run_id="two"), iterations=1)
+    with pytest.raises(ValueError, match="2 runs"):
+        RecordedLabeler(LabelStore(path))
+    assert RecordedLabeler(LabelStore(path, run_id="two")).run_id == "two"
+
+
+def icopro(labeler: Labeler, store: LabelStore | None = None) -> ICoPro:
+    return ICoPro("MlpPolicy", cartpole_zero_proxy(), labeler=labeler, label_store=store, seed=3, **SMALL_ICOPRO)
+
+
+LABELED_FIELDS = ("observations", "actions", "agent_actions", "is_correction", "iteration", "segment", "step")
+
+
+def buffer_arrays(model: ICoPro) -> dict[str, np.ndarray]:
+    size = len(model.labeled_buffer)
+    return {name: getattr(model.labeled_buffer, name)[:size].copy() for name in (*LABELED_FIELDS, "env_position")}
+
+
+def test_replaying_a_recorded_run_gives_the_same_labeled_buffer(tmp_path):
+    path = tmp_path / "labels.sqlite"
+    # Some queries skipped, so that skipped answers are replayed too.
+    oracle = PartialLabeler(OracleLabeler(CartPoleExpert(), corrections_per_segment=2), answer_prob=0.7, seed=0)
+    original = icopro(oracle, LabelStore(path, run_id="original"))
+    original.learn(800)
+    replay_labeler = RecordedLabeler(LabelStore(path), run_id="original")
+    replayed = icopro(replay_labeler, LabelStore(path, run_id="replayed"))
+    replayed.learn(800)
+    assert replay_labeler.n_unanswered == 0 and replay_labeler.n_answered == 4 * 4
+    first, second = buffer_arrays(original), buffer_arrays(replayed)
+    assert len(first["actions"]) > 10 and first["is_correction"].any()
+    for name in first:
+        np.testing.assert_array_equal(first[name], second[name], err_msg=name)
+    np.testing.assert_array_equal(original.q_net.state_dict()["q_net.0.weight"], replayed.q_net.state_dict()["q_net.0.weight"])
+    store = LabelStore(path)
+    assert store.runs() == ["original", "replayed"] and store.n_answers("replayed") == store.n_answers("original") == 16
+
+
+def test_load_labels_pretrains_another_model(tmp_path):
+    path = tmp_path / "labels.sqlite"
+    source = icopro(OracleLabeler(CartPoleExpert()), LabelStore(path, run_id="source"))
+    source.learn(400)
+    target = icopro(ScriptedLabeler(lambda q: Correction()))
+    assert load_labels(LabelStore(path), target) == len(source.labeled_buffer) > 0
+    first, second = buffer_arrays(source), buffer_arrays(target)
+    for name in LABELED_FIELDS:
+        np.testing.assert_array_equal(first[name], second[name], err_msg=name)
+    assert (second["env_position"] == -1).all() and target.n_queried_labels == 0
+    # Labels of another observation space are refused.
+    other = ICoPro("MlpPolicy", "MountainCar-v0", **{**SMALL_ICOPRO, "queries_per_iteration": 0})
+    assert isinstance(other.observation_space, spaces.Box)
+    with pytest.raises(ValueError, match="shape"):
+        load_labels(LabelStore(path), other)
