@@ -1,0 +1,92 @@
+"""End to end: ``python -m sb3_icopro.train``, then ``enjoy`` on what it saved, then ``-i`` to continue with its labels."""
+
+from __future__ import annotations
+
+import pathlib
+import subprocess
+import sys
+import zipfile
+
+import numpy as np
+import pytest
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+from sb3_icopro import ICoPro
+from sb3_icopro.zoo.experiment import CONFIG_DIR
+
+ENV_ID = "sb3_icopro/CartPoleZeroProxy-v1"
+RUN_NAME = "sb3_icopro-CartPoleZeroProxy-v1"
+# The CartPole entry of zoo_configs/icopro.yml, shrunk to 200-step iterations and a short finetune phase.
+SMALL = ["steps_per_iteration:200", "queries_per_iteration:4", "propagation_recent_iterations:5", "finetune_max_epochs:50"]
+
+
+def run_module(module: str, *args: str, cwd: pathlib.Path) -> str:
+    result = subprocess.run(
+        [sys.executable, "-m", module, *args], cwd=cwd, capture_output=True, text=True, timeout=300, check=False
+    )
+    output = result.stdout + result.stderr
+    assert result.returncode == 0, f"{module} {' '.join(args)} failed:\n{output[-4000:]}"
+    return output
+
+
+def train(tmp_path: pathlib.Path, *args: str) -> str:
+    common = ["--algo", "icopro", "--env", ENV_ID, "-conf", str(CONFIG_DIR / "icopro.yml"), "-f", "logs"]
+    return run_module("sb3_icopro.train", *common, *args, "-params", *SMALL, cwd=tmp_path)
+
+
+def labels_of(path: pathlib.Path) -> tuple[np.ndarray, np.ndarray]:
+    labels = ICoPro.load(path).labeled_buffer
+    return labels.observations[: len(labels)], labels.actions[: len(labels)]  # type: ignore[index,attr-defined]
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory: pytest.TempPathFactory) -> pathlib.Path:
+    root = tmp_path_factory.mktemp("cli")
+    train(
+        root,
+        "-n",
+        "600",
+        "--seed",
+        "0",
+        "--eval-freq",
+        "300",
+        "--eval-episodes",
+        "2",
+        "--save-freq",
+        "400",
+        "-tb",
+        "tb",
+        "--progress",
+    )
+    return root
+
+
+def test_train_saves_labels_checkpoints_and_true_reward_logs(trained):
+    run = trained / "logs" / "icopro" / f"{RUN_NAME}_1"
+    _, actions = labels_of(run / f"{RUN_NAME}.zip")
+    assert len(actions) > 0
+    # rl-zoo3's CheckpointCallback calls model.save: the checkpoint carries the labels it had (iteration 1's).
+    checkpoint = run / "rl_model_400_steps.zip"
+    assert "labeled_buffer.npz" in zipfile.ZipFile(checkpoint).namelist()
+    assert 0 < len(labels_of(checkpoint)[1]) < len(actions)
+    assert np.load(run / "evaluations_true_reward.npz")["results"].shape == (2, 2)
+    (events,) = (trained / "tb").rglob("events.out.tfevents.*")
+    tags = EventAccumulator(str(events)).Reload().Tags()["scalars"]
+    assert {"rollout/ep_true_rew_mean", "rollout/ep_rew_mean", "eval/mean_true_reward", "labels/total"} <= set(tags)
+
+
+def test_enjoy_plays_the_saved_agent(trained):
+    output = run_module(
+        "sb3_icopro.enjoy", "--algo", "icopro", "--env", ENV_ID, "-f", "logs", "--no-render", "-n", "300", cwd=trained
+    )
+    assert "True episode return:" in output and "mean true return:" in output
+
+
+def test_continue_keeps_the_labels_and_adds_more(trained):
+    first = trained / "logs" / "icopro" / f"{RUN_NAME}_1" / f"{RUN_NAME}.zip"
+    train(trained, "-n", "400", "--seed", "1", "--eval-freq", "-1", "-i", str(first))
+    observations, actions = labels_of(first)
+    continued_observations, continued_actions = labels_of(trained / "logs" / "icopro" / f"{RUN_NAME}_2" / f"{RUN_NAME}.zip")
+    assert len(continued_actions) > len(actions)
+    assert np.array_equal(continued_actions[: len(actions)], actions)
+    assert np.array_equal(continued_observations[: len(actions)], observations)

@@ -1,0 +1,233 @@
+"""rl-zoo3 integration: object specs, the algorithm registry, acting-only loading, and every zoo_configs/ entry."""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import pathlib
+
+import numpy as np
+import pytest
+import rl_zoo3.exp_manager
+import rl_zoo3.train
+import rl_zoo3.utils
+import yaml
+from stable_baselines3.common.atari_wrappers import EpisodicLifeEnv
+
+import sb3_icopro.envs  # noqa: F401  (registers the ids)
+from sb3_icopro import ICoPro, LabelerCallback, OracleLabeler
+from sb3_icopro.callbacks import TrueRewardEvalCallback, TrueRewardLoggerCallback
+from sb3_icopro.envs import TRUE_REWARD_KEY
+from sb3_icopro.experts import CartPoleExpert
+from sb3_icopro.labelers import Labeler
+from sb3_icopro.zoo import ALGOS, acting_class, build_from_spec, import_object, load_for_acting, register_algos
+from sb3_icopro.zoo.experiment import CONFIG_DIR, ICoProExperimentManager
+
+CARTPOLE = "sb3_icopro/CartPoleZeroProxy-v1"
+CARTPOLE_LABELER = {
+    "class": "sb3_icopro.labelers.OracleLabeler",
+    "kwargs": {"model": {"class": "sb3_icopro.experts.CartPoleExpert"}, "corrections_per_segment": 2},
+}
+# Modules other work is adding; a config entry that names one is skipped until it exists.
+PENDING_MODULES = {
+    "sb3_icopro.envs.atari_ram",
+    "sb3_icopro.experts.highway",
+    "sb3_icopro.experts.pong",
+    "sb3_icopro.experts.freeway",
+}
+
+
+# ---------------------------------------------------------------------------------------------------------- specs
+def test_build_nested_spec():
+    labeler = build_from_spec(CARTPOLE_LABELER)
+    assert isinstance(labeler, OracleLabeler) and isinstance(labeler.model, CartPoleExpert)
+    assert labeler.corrections_per_segment == 2
+
+
+def test_spec_method_args_and_plain_values():
+    built = build_from_spec({"class": "collections.OrderedDict", "method": "fromkeys", "args": [["a", "b"], 1]})
+    assert built == collections.OrderedDict(a=1, b=1)
+    assert build_from_spec({"x": [1, {"class": "builtins.float", "args": ["2"]}]}) == {"x": [1, 2.0]}
+    assert build_from_spec("__import__('os').getcwd()") == "__import__('os').getcwd()"  # never evaluated
+
+
+def test_import_object_paths():
+    assert import_object("sb3_icopro.labelers.OracleLabeler") is OracleLabeler
+    assert import_object("sb3_icopro.labelers:OracleLabeler") is OracleLabeler
+    assert import_object("sb3_icopro.labelers.OracleLabeler.label") is OracleLabeler.label
+    with pytest.raises(ModuleNotFoundError, match="no_such_module"):
+        import_object("sb3_icopro.no_such_module.Thing")
+    with pytest.raises(ImportError, match="NoSuchLabeler"):
+        import_object("sb3_icopro.labelers.NoSuchLabeler")
+
+
+def test_spec_errors_are_clear():
+    with pytest.raises(ValueError, match="kwarg"):
+        build_from_spec({"class": "sb3_icopro.experts.CartPoleExpert", "kwarg": {}})
+    with pytest.raises(ValueError, match="args must be a list"):
+        build_from_spec({"class": "builtins.float", "args": "2"})
+
+
+# ------------------------------------------------------------------------------------------------------- registry
+@pytest.fixture
+def restore_algos():
+    yield
+    register_algos()
+
+
+def test_register_algos_updates_every_rl_zoo3_table(restore_algos):
+    register_algos()
+    for module in (rl_zoo3, rl_zoo3.utils, rl_zoo3.exp_manager, rl_zoo3.train):
+        assert module.ALGOS["icopro"] is ICoPro
+    actor = acting_class(ICoPro)
+    register_algos({"icopro": actor})
+    assert rl_zoo3.exp_manager.ALGOS["icopro"] is actor and issubclass(actor, ICoPro)
+    assert set(ALGOS) >= {"icopro"}
+
+
+def _small_icopro(**kwargs) -> ICoPro:
+    return ICoPro(
+        "MlpPolicy",
+        CARTPOLE,
+        labeler=build_from_spec(CARTPOLE_LABELER),
+        steps_per_iteration=200,
+        segment_length=10,
+        queries_per_iteration=4,
+        propagation_recent_iterations=5,
+        n_steps=5,
+        buffer_size=5000,
+        finetune_max_epochs=20,
+        seed=0,
+        **kwargs,
+    )
+
+
+def test_load_for_acting_allocates_no_buffers_and_acts_the_same(tmp_path):
+    model = _small_icopro()
+    model.learn(400)
+    model.save(tmp_path / "model.zip")
+    actor = load_for_acting(ICoPro, tmp_path / "model.zip", buffer_size=1)
+    assert actor.replay_buffer.buffer_size <= 2 and actor.labeled_buffer.capacity == 1
+    observations = np.random.default_rng(0).normal(size=(50, 4)).astype(np.float32)
+    assert np.array_equal(
+        actor.predict(observations, deterministic=True)[0], model.predict(observations, deterministic=True)[0]
+    )
+    assert len(ICoPro.load(tmp_path / "model.zip").labeled_buffer) == len(model.labeled_buffer) > 0
+
+
+# --------------------------------------------------------------------------------------------- experiment manager
+def _manager(tmp_path: pathlib.Path, env_id: str, algo: str = "icopro", config: str | None = None, **hyperparams):
+    return ICoProExperimentManager(
+        argparse.Namespace(env=env_id, algo=algo),
+        algo,
+        env_id,
+        str(tmp_path),
+        n_timesteps=1000,
+        eval_freq=-1,
+        hyperparams=hyperparams or None,
+        config=config,
+        seed=0,
+        verbose=0,
+    )
+
+
+def test_default_config_is_zoo_configs(tmp_path):
+    assert pathlib.Path(_manager(tmp_path, CARTPOLE).config) == CONFIG_DIR / "icopro.yml"
+
+
+def test_callback_specs_are_built_and_config_keeps_specs(tmp_path):
+    callback = [{"sb3_icopro.labelers.LabelerCallback": {"labeler": CARTPOLE_LABELER}}]
+    manager = _manager(tmp_path, CARTPOLE, labeler=None, callback=callback)
+    model, saved = manager.setup_experiment()
+    (labeler_callback,) = [c for c in manager.callbacks if isinstance(c, LabelerCallback)]
+    assert isinstance(labeler_callback.labeler, OracleLabeler) and model.labeler is None
+    assert any(isinstance(c, TrueRewardLoggerCallback) for c in manager.callbacks)
+    text = (pathlib.Path(manager.params_path) / "config.yml").read_text()
+    assert yaml.load(text, Loader=yaml.UnsafeLoader)["callback"] == callback  # the spec, as rl-zoo3 reads it back
+    assert "!!python/object:" not in text  # no pickled object
+
+
+def test_evaluation_callback_reports_true_reward(tmp_path):
+    manager = _manager(tmp_path, CARTPOLE)
+    manager.eval_freq = 100
+    manager.setup_experiment()
+    assert any(type(c) is TrueRewardEvalCallback for c in manager.callbacks)
+
+
+# ------------------------------------------------------------------------------------------- every config entry
+def _entries() -> list[tuple[str, str]]:
+    entries = []
+    for path in sorted(CONFIG_DIR.glob("*.yml")):
+        for key in yaml.safe_load(path.read_text()):
+            entries.append((path.stem, key))
+    return entries
+
+
+ENTRIES = _entries()
+# "atari" is rl-zoo3's entry for Atari ids without their own; Breakout is a game without one.
+ATARI_FALLBACK_ID = "BreakoutNoFrameskip-v4"
+
+
+def _load_entry(algo: str, key: str) -> dict:
+    return yaml.safe_load((CONFIG_DIR / f"{algo}.yml").read_text())[key]
+
+
+def test_every_algorithm_with_a_config_is_registered():
+    assert {algo for algo, _ in ENTRIES} <= set(ALGOS)
+    assert ("icopro", CARTPOLE) in ENTRIES
+
+
+@pytest.mark.parametrize(("algo", "key"), ENTRIES)
+def test_config_buffers_hold_a_whole_run(algo, key):
+    entry = _load_entry(algo, key)
+    iterations = int(entry["n_timesteps"]) // entry["steps_per_iteration"]
+    assert entry["buffer_size"] >= entry["propagation_recent_iterations"] * entry["steps_per_iteration"]
+    assert entry["labeled_buffer_size"] >= iterations * entry["queries_per_iteration"] * entry["segment_length"]
+
+
+def _pending_module(error: Exception) -> str | None:
+    name = getattr(error, "name", None) or next((name for name in PENDING_MODULES if name in str(error)), None)
+    return name if name in PENDING_MODULES else None
+
+
+@pytest.mark.parametrize(("algo", "key"), ENTRIES)
+def test_config_entry_instantiates_and_steps(algo, key, tmp_path):
+    env_id = ATARI_FALLBACK_ID if key == "atari" else key
+    atari = rl_zoo3.exp_manager.ExperimentManager.is_atari(env_id)
+    # Atari buffers are sized for a real run (tens of GB); everything else is the entry's own.
+    overrides = {"buffer_size": 6000, "labeled_buffer_size": 1000} if atari else {}
+    config = str(CONFIG_DIR / f"{algo}.yml")
+    entry = _load_entry(algo, key)
+    pending_labeler = None
+    try:
+        manager = _manager(tmp_path / "run", env_id, algo=algo, config=config, **overrides)
+        model, _ = manager.setup_experiment()
+    except (ModuleNotFoundError, NotImplementedError) as error:
+        pending_labeler = _pending_module(error)
+        if pending_labeler is None or "labeler" not in entry:
+            raise
+        # The labeler is not written yet: check the rest of the entry without it.
+        manager = _manager(tmp_path / "retry", env_id, algo=algo, config=config, labeler=None, **overrides)
+        try:
+            model, _ = manager.setup_experiment()
+        except (ModuleNotFoundError, NotImplementedError) as env_error:
+            if _pending_module(env_error) is None:
+                raise
+            pytest.skip(f"{key}: needs {pending_labeler} and {_pending_module(env_error)}, not written yet")
+    assert isinstance(model, ALGOS[algo])
+    for name in ("steps_per_iteration", "segment_length", "queries_per_iteration", "propagation_recent_iterations"):
+        assert getattr(model, name) == entry[name]
+    if "labeler" in entry and pending_labeler is None:
+        assert isinstance(model.labeler, Labeler)
+    env = model.get_env()
+    obs = env.reset()
+    for _ in range(2):
+        obs, _, _, infos = env.step(model.predict(obs)[0])
+        assert TRUE_REWARD_KEY in infos[0]
+    if atari:
+        assert env.observation_space.shape == (4, 84, 84)
+        assert env.env_is_wrapped(EpisodicLifeEnv)[0]
+        assert not manager.create_envs(1, eval_env=True).env_is_wrapped(EpisodicLifeEnv)[0]
+    env.close()
+    if pending_labeler is not None:
+        pytest.skip(f"{key}: all but the labeler checked; it needs {pending_labeler}, not written yet")
