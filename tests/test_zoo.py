@@ -82,7 +82,7 @@ def test_register_algos_updates_every_rl_zoo3_table(restore_algos):
     actor = acting_class(ICoPro)
     register_algos({"icopro": actor})
     assert rl_zoo3.exp_manager.ALGOS["icopro"] is actor and issubclass(actor, ICoPro)
-    assert set(ALGOS) >= {"icopro"}
+    assert set(ALGOS) >= {"icopro", "pvp", "rlif", "dqfd"}
 
 
 def _small_icopro(**kwargs) -> ICoPro:
@@ -138,7 +138,7 @@ def test_default_config_is_zoo_configs(tmp_path):
 def test_callback_specs_are_built_and_config_keeps_specs(tmp_path):
     callback = [{"sb3_icopro.labelers.LabelerCallback": {"labeler": CARTPOLE_LABELER}}]
     manager = _manager(tmp_path, CARTPOLE, labeler=None, callback=callback)
-    model, saved = manager.setup_experiment()
+    model, _ = manager.setup_experiment()
     (labeler_callback,) = [c for c in manager.callbacks if isinstance(c, LabelerCallback)]
     assert isinstance(labeler_callback.labeler, OracleLabeler) and model.labeler is None
     assert any(isinstance(c, TrueRewardLoggerCallback) for c in manager.callbacks)
@@ -172,8 +172,8 @@ def _load_entry(algo: str, key: str) -> dict:
     return yaml.safe_load((CONFIG_DIR / f"{algo}.yml").read_text())[key]
 
 
-def test_every_algorithm_with_a_config_is_registered():
-    assert {algo for algo, _ in ENTRIES} <= set(ALGOS)
+def test_every_registered_algorithm_has_a_config():
+    assert {algo for algo, _ in ENTRIES} == set(ALGOS)
     assert ("icopro", CARTPOLE) in ENTRIES
 
 

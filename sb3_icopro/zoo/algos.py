@@ -13,10 +13,10 @@ import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.type_aliases import GymEnv
 
-from sb3_icopro import ICoPro
+from sb3_icopro import PVP, RLIF, DQfD, ICoPro
 
-ALGOS: dict[str, type[BaseAlgorithm]] = {"icopro": ICoPro}
-"""``--algo`` name -> class. Baselines add themselves here."""
+ALGOS: dict[str, type[BaseAlgorithm]] = {"icopro": ICoPro, "pvp": PVP, "rlif": RLIF, "dqfd": DQfD}
+"""``--algo`` name -> class; each has ``zoo_configs/<name>.yml``. New algorithms add themselves here."""
 
 ACTING_OBJECTS: dict[str, Any] = {
     "n_envs": 1,

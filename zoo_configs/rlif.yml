@@ -1,0 +1,127 @@
+# RLIF (sb3_icopro.RLIF, reward -1 on corrected transitions) on the settings of icopro.yml, for comparison with
+# ICoPro: the same iterations, queries, labelers, buffers and env steps. RLIF ignores the env reward and learns from
+# 1-step TD only, so n_steps is 1 everywhere (its reward is not in the replay buffer for n-step returns to carry).
+#   python -m sb3_icopro.train --algo rlif --env <id> -conf zoo_configs/rlif.yml
+# See icopro.yml for what each entry is and why a value differs from the reference.
+
+# A fast check on a CPU (about a minute): CartPole whose proxy reward is always 0, so only the labels can teach
+# it; the labeler is a scripted controller. Not a paper setting: iteration sizes are those of sb3_icopro.demo.
+sb3_icopro/CartPoleZeroProxy-v1:
+  n_timesteps: 5000
+  policy: MlpPolicy
+  steps_per_iteration: 500
+  segment_length: 10
+  queries_per_iteration: 10
+  propagation_recent_iterations: 10
+  n_steps: 1
+  batch_size: 128
+  learning_rate: !!float 1e-4
+  buffer_size: 10000
+  labeled_buffer_size: 1000
+  labeler:
+    class: sb3_icopro.labelers.OracleLabeler
+    kwargs:
+      model: {class: sb3_icopro.experts.CartPoleExpert}
+      corrections_per_segment: 1
+
+# highway-env in the reference setting (highway-v0, 5 lanes, 40 vehicles, 50 decisions an episode), agent on the
+# reference run's lane-change-rewarding proxy; judged on the "default" preset (the true reward). Pick another proxy
+# with --env-kwargs proxy:"'sparse'" (presets: docs/environments.md). About 4-13 env steps/s on a CPU.
+sb3_icopro/HighwayProxy-v0: &highway
+  env_kwargs:
+    proxy: lane_change
+  n_timesteps: 150000
+  policy: MlpPolicy  # reference: "highwayMLP", sizes not given; SB3's default 64x64 here
+  steps_per_iteration: 1000
+  segment_length: 10
+  queries_per_iteration: 10
+  propagation_recent_iterations: 100
+  n_steps: 1
+  batch_size: 128
+  learning_rate: !!float 1e-4
+  buffer_size: 150000  # the whole run (the propagation window is 100 x 1000)
+  labeled_buffer_size: 15000  # 150 iterations x 10 queries x 10 steps
+  # The reference labels with a Rainbow agent trained on the true reward. Here: the rule-based driver of
+  # sb3_icopro.experts (being written: this spec is valid once sb3_icopro.experts.highway lands).
+  labeler:
+    class: sb3_icopro.labelers.OracleLabeler
+    kwargs:
+      model: {class: sb3_icopro.experts.highway.HighwayExpert}
+      corrections_per_segment: 1
+
+# The same on highway-fast-v0 (3 lanes, 20 vehicles, 30 decisions an episode, about 40 env steps/s on a CPU), with
+# the reference's observation, actions and rewards. Not a paper setting: a cheaper stand-in for highway-v0.
+sb3_icopro/HighwayFastProxy-v0:
+  <<: *highway
+
+# Atari <Game>NoFrameskip-v4 with the reference preprocessing (noop 30, frame skip 4, FIRE reset, 84x84 gray,
+# 4 stacked frames, life loss terminal in training only) and the sign-clipped score as the proxy; judged on the raw
+# score. rl-zoo3 uses this entry for any Atari id not listed below. The reference labels with Rainbow agents
+# trained on the proxy; pass one as the labeler (see above): these entries have none.
+atari: &atari
+  env_wrapper:
+    - sb3_icopro.envs.atari.AtariProxyWrapper
+  eval_env_wrapper:
+    - sb3_icopro.envs.atari.AtariProxyWrapper: {terminal_on_life_loss: false}
+  frame_stack: 4
+  policy: CnnPolicy
+  n_timesteps: !!float 2e6
+  steps_per_iteration: 5000
+  segment_length: 25
+  queries_per_iteration: 20
+  propagation_recent_iterations: 64
+  n_steps: 1
+  batch_size: 128
+  learning_rate: !!float 1e-4
+  # The propagation window, 64 x 5000. Frames are 4x84x84 bytes and n-step buffers keep next observations too:
+  # about 18 GB of memory.
+  buffer_size: 320000
+  labeled_buffer_size: 200000  # 400 iterations x 20 queries x 25 steps, allocated lazily (about 5.6 GB if full)
+
+# Pong and Freeway have scripted labelers that read the emulator RAM (valid once sb3_icopro.envs.atari_ram and
+# sb3_icopro.experts.pong / .freeway land).
+PongNoFrameskip-v4:
+  <<: *atari
+  env_wrapper:
+    - sb3_icopro.envs.atari.AtariProxyWrapper: {ram_in_info: true}
+  eval_env_wrapper:
+    - sb3_icopro.envs.atari.AtariProxyWrapper: {terminal_on_life_loss: false, ram_in_info: true}
+  labeler:
+    class: sb3_icopro.labelers.OracleLabeler
+    kwargs:
+      model: {class: sb3_icopro.experts.pong.PongExpert}
+      corrections_per_segment: 1
+
+FreewayNoFrameskip-v4:
+  <<: *atari
+  env_wrapper:
+    - sb3_icopro.envs.atari.AtariProxyWrapper: {ram_in_info: true}
+  eval_env_wrapper:
+    - sb3_icopro.envs.atari.AtariProxyWrapper: {terminal_on_life_loss: false, ram_in_info: true}
+  labeler:
+    class: sb3_icopro.labelers.OracleLabeler
+    kwargs:
+      model: {class: sb3_icopro.experts.freeway.FreewayExpert}
+      corrections_per_segment: 1
+
+BoxingNoFrameskip-v4:
+  <<: *atari
+
+# The proxy's flaw here: +1 per enemy shot, nothing for the divers the game needs (docs/environments.md).
+SeaquestNoFrameskip-v4:
+  <<: *atari
+
+MsPacmanNoFrameskip-v4:
+  <<: *atari
+
+BattleZoneNoFrameskip-v4:
+  <<: *atari
+
+FrostbiteNoFrameskip-v4:
+  <<: *atari
+
+AlienNoFrameskip-v4:
+  <<: *atari
+
+HeroNoFrameskip-v4:
+  <<: *atari
