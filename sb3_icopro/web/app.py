@@ -1,0 +1,206 @@
+"""The labeling page's web app (FastAPI): the page, its frames, and the answers it sends.
+
+Security: every request carries the run's token, a query parameter only on the page load (``/?token=...``), which
+then sets an HttpOnly, SameSite=Strict cookie; API calls send the cookie or an ``X-Label-Token`` header. No token
+gives 401, a wrong one 403. Request bodies over ``max_body_bytes`` are refused (413) before they are read whole.
+Bodies are parsed as JSON and checked field by field; nothing from the client is evaluated or unpickled.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+import secrets
+from importlib import resources
+from typing import Any
+
+try:
+    from fastapi import FastAPI, HTTPException, Request
+    from fastapi.responses import HTMLResponse, JSONResponse, Response
+    from starlette.concurrency import run_in_threadpool
+except ImportError as error:  # pragma: no cover - depends on the install
+    raise ImportError("The web labeler needs FastAPI and uvicorn: pip install 'sb3-icopro[web]'") from error
+
+from sb3_icopro.labelers.base import Correction
+from sb3_icopro.web.state import LabelingState, SubmitError, answer_kind, labels_of
+
+TOKEN_HEADER = "X-Label-Token"
+MAX_BODY_BYTES = 64 * 1024
+_STATIC = {"app.js": "text/javascript; charset=utf-8", "style.css": "text/css; charset=utf-8"}
+_ANSWER_KEYS = {"batch_id", "iteration", "segment_index", "answer", "actions"}
+_DECIMAL = re.compile(r"-?(0|[1-9][0-9]{0,8})")
+_SECURITY_HEADERS = {
+    "Content-Security-Policy": "default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self'; "
+    "connect-src 'self'; base-uri 'none'; form-action 'none'; frame-ancestors 'none'",
+    "X-Content-Type-Options": "nosniff",
+    "X-Frame-Options": "DENY",
+    "Referrer-Policy": "no-referrer",
+}
+
+
+def new_token() -> str:
+    """A random per-run token (URL-safe)."""
+    return secrets.token_urlsafe(24)
+
+
+def cookie_name(token: str) -> str:
+    """The cookie holding the token; named after it, since cookies are shared by every port of a host."""
+    return "icopro_label_" + hashlib.sha256(token.encode()).hexdigest()[:12]
+
+
+def _static_text(name: str) -> str:
+    return resources.files("sb3_icopro.web").joinpath("static", name).read_text(encoding="utf-8")
+
+
+def parse_answer(body: bytes) -> tuple[str | None, int, int, Correction]:
+    """The (batch id, iteration, segment index, correction) of an answer's JSON body.
+
+    The body is ``{"iteration": int, "segment_index": int, "answer": "all_good" | "corrected" | "skipped",
+    "actions": {"<step>": action, ...}, "batch_id": str (optional)}``; ``actions`` only with ``"corrected"``.
+
+    :raises SubmitError: 400 for malformed JSON, 422 for well-formed JSON that is not such an answer
+    """
+    try:
+        payload = json.loads(body.decode("utf-8"), parse_constant=_refuse_constant)
+    except (UnicodeDecodeError, ValueError) as error:
+        raise SubmitError(400, f"The body is not valid JSON: {error}") from error
+    if not isinstance(payload, dict):
+        raise SubmitError(422, "The answer must be a JSON object")
+    unknown = set(payload) - _ANSWER_KEYS
+    if unknown:
+        raise SubmitError(422, f"Unknown fields {sorted(unknown)}; an answer has {sorted(_ANSWER_KEYS)}")
+    for key in ("iteration", "segment_index"):
+        if isinstance(payload.get(key), bool) or not isinstance(payload.get(key), int):
+            raise SubmitError(422, f"'{key}' must be an integer, got {payload.get(key)!r}")
+    batch_id = payload.get("batch_id")
+    if batch_id is not None and not isinstance(batch_id, str):
+        raise SubmitError(422, f"'batch_id' must be a string, got {batch_id!r}")
+    kind = payload.get("answer")
+    actions = payload.get("actions", {})
+    if not isinstance(actions, dict):
+        raise SubmitError(422, "'actions' must be an object mapping step indices to actions, e.g. {\"3\": 1}")
+    if kind == "corrected":
+        if not actions:
+            raise SubmitError(422, "A 'corrected' answer needs at least one corrective action (or answer 'all_good')")
+        # Keys that are not decimal integers are passed on as they are, so validation names them.
+        steps = {int(step) if _DECIMAL.fullmatch(step) else step: action for step, action in actions.items()}
+        correction = Correction(steps)  # type: ignore[arg-type]
+    elif kind in ("all_good", "skipped"):
+        if actions:
+            raise SubmitError(422, f"An '{kind}' answer carries no corrective actions")
+        correction = Correction(skipped=kind == "skipped")
+    else:
+        raise SubmitError(422, f"'answer' must be 'all_good', 'corrected' or 'skipped', got {kind!r}")
+    return batch_id, payload["iteration"], payload["segment_index"], correction
+
+
+def _refuse_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not a number")
+
+
+def create_app(state: LabelingState, token: str, max_body_bytes: int = MAX_BODY_BYTES) -> FastAPI:
+    """The app serving ``state``.
+
+    :param state: the pending batch and the label store
+    :param token: the secret every request must carry
+    :param max_body_bytes: larger request bodies are refused with 413
+    """
+    if not token:
+        raise ValueError("The web app needs a non-empty token")
+    app = FastAPI(title="sb3-icopro labeling", docs_url=None, redoc_url=None, openapi_url=None)
+    cookie = cookie_name(token)
+
+    @app.middleware("http")
+    async def guard(request: Request, call_next: Any) -> Response:
+        from_query = request.url.path == "/" and "token" in request.query_params
+        given = request.query_params.get("token") if from_query else None
+        given = given or request.headers.get(TOKEN_HEADER) or request.cookies.get(cookie)
+        if not given:
+            response: Response = JSONResponse(
+                {"detail": "Open the URL the run printed: it carries the token (…/?token=...)"}, status_code=401
+            )
+        elif not secrets.compare_digest(given.encode(), token.encode()):
+            response = JSONResponse({"detail": "Wrong token"}, status_code=403)
+        elif not _length_ok(request.headers.get("content-length"), max_body_bytes):
+            response = JSONResponse({"detail": f"Request body over {max_body_bytes} bytes"}, status_code=413)
+        else:
+            response = await call_next(request)
+            if from_query:
+                response.set_cookie(cookie, token, httponly=True, samesite="strict", path="/")
+        for name, value in _SECURITY_HEADERS.items():
+            response.headers.setdefault(name, value)
+        response.headers.setdefault("Cache-Control", "no-store")
+        return response
+
+    @app.get("/", response_class=HTMLResponse)
+    def index() -> HTMLResponse:
+        return HTMLResponse(_static_text("index.html"))
+
+    @app.get("/static/{name}")
+    def static(name: str) -> Response:
+        if name not in _STATIC:
+            raise HTTPException(404, f"No static file {name!r}")
+        return Response(_static_text(name), media_type=_STATIC[name])
+
+    @app.get("/api/state")
+    def get_state() -> dict[str, Any]:
+        return state.snapshot()
+
+    @app.get("/api/frames/{batch_id}/{segment_index}/{step}.png")
+    def frame(batch_id: str, segment_index: int, step: int) -> Response:
+        data = state.frame_png(batch_id, segment_index, step)
+        if data is None:
+            raise HTTPException(404, f"No frame {step} of segment {segment_index} in batch {batch_id}")
+        return Response(data, media_type="image/png", headers={"Cache-Control": "private, max-age=86400, immutable"})
+
+    @app.get("/api/answers")
+    def answers(limit: int = 100) -> dict[str, Any]:
+        stored = state.store.answers(limit=max(1, min(limit, 1000)))
+        return {
+            "run_id": state.run_id,
+            "answers": [
+                {
+                    "iteration": answer.iteration,
+                    "segment_index": answer.segment_index,
+                    "answer": answer_kind(answer.correction),
+                    "actions": {str(step): action for step, action in sorted(answer.correction.actions.items())},
+                    "n_labels": labels_of(answer.correction, len(answer.agent_actions)),
+                    "labeler_name": answer.labeler_name,
+                    "created_at": answer.created_at,
+                }
+                for answer in reversed(stored)
+            ],
+        }
+
+    @app.post("/api/answers")
+    async def submit(request: Request) -> JSONResponse:
+        content_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
+        if content_type != "application/json":
+            raise HTTPException(415, "Send the answer as application/json")
+        body = bytearray()
+        async for chunk in request.stream():  # a body without Content-Length is counted as it arrives
+            body += chunk
+            if len(body) > max_body_bytes:
+                raise HTTPException(413, f"Request body over {max_body_bytes} bytes")
+        try:
+            batch_id, iteration, segment_index, correction = parse_answer(bytes(body))
+            result = await run_in_threadpool(state.submit, iteration, segment_index, correction, batch_id)
+        except SubmitError as error:
+            return JSONResponse({"detail": error.message}, status_code=error.status)
+        return JSONResponse(
+            {
+                "status": result.status,
+                "iteration": result.iteration,
+                "segment_index": result.segment_index,
+                "n_labels": result.n_labels,
+            }
+        )
+
+    return app
+
+
+def _length_ok(header: str | None, limit: int) -> bool:
+    if header is None:
+        return True
+    return header.isdigit() and int(header) <= limit

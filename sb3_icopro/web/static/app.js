@@ -1,0 +1,507 @@
+// The labeling page: shows the pending segments, lets a person correct actions, sends the answers.
+// Plain JS, no build step. Everything the server sends is put into the page as text, never as HTML.
+"use strict";
+
+(() => {
+  const POLL_MS = 1500;
+  const $ = (id) => document.getElementById(id);
+
+  const ui = {
+    server: null,       // the last /api/state
+    batchId: null,
+    current: 0,         // index into batch.queries
+    frame: 0,
+    timer: null,        // animation interval
+    drafts: new Map(),  // segment_index -> {mode: null | "yes" | "no", choices: Map(step -> action)}
+    historyCount: -1,
+    sending: false,
+  };
+
+  // The token came in the URL once; the server has set a cookie, so drop it from the address bar and history.
+  if (new URLSearchParams(location.search).has("token")) {
+    history.replaceState(null, "", location.pathname);
+  }
+
+  // ------------------------------------------------------------------------------------------ server calls
+  async function getJSON(path) {
+    const response = await fetch(path, { credentials: "same-origin", cache: "no-store" });
+    if (!response.ok) throw new Error(await errorText(response));
+    return response.json();
+  }
+
+  async function errorText(response) {
+    try {
+      const body = await response.json();
+      return `${response.status}: ${typeof body.detail === "string" ? body.detail : JSON.stringify(body.detail)}`;
+    } catch (_) {
+      return `${response.status} ${response.statusText}`;
+    }
+  }
+
+  async function poll() {
+    try {
+      onState(await getJSON("/api/state"));
+      setConnection(true);
+    } catch (error) {
+      setConnection(false, error.message);
+    } finally {
+      setTimeout(poll, POLL_MS);
+    }
+  }
+
+  function setConnection(ok, why) {
+    const el = $("connection");
+    el.textContent = ok ? `run ${ui.server.run_id.slice(0, 12)} · connected` : `not connected (${why || "server gone"})`;
+    el.classList.toggle("lost", !ok);
+  }
+
+  // ------------------------------------------------------------------------------------------------- state
+  const batch = () => (ui.server ? ui.server.batch : null);
+  const query = () => (batch() ? batch().queries[ui.current] : null);
+
+  function draftOf(q) {
+    if (!ui.drafts.has(q.segment_index)) ui.drafts.set(q.segment_index, { mode: null, choices: new Map() });
+    return ui.drafts.get(q.segment_index);
+  }
+
+  function onState(server) {
+    const previous = batch();
+    ui.server = server;
+    renderStats();
+    const b = batch();
+    if (!b) {
+      if (previous) showMessage("That batch is finished: training goes on. The next one will appear here.", "ok");
+      ui.batchId = null;
+      stopPlaying();
+      $("segment").hidden = true;
+      $("idle").hidden = false;
+      $("segment-list").replaceChildren();
+    } else if (b.batch_id !== ui.batchId) {
+      ui.batchId = b.batch_id;
+      ui.drafts.clear();
+      ui.current = Math.max(0, b.queries.findIndex((q) => !q.answer));
+      ui.frame = 0;
+      $("idle").hidden = true;
+      $("segment").hidden = false;
+      showMessage("");
+      renderSegmentList();
+      renderSegment();
+    } else {
+      renderSegmentList();
+      renderAnswer();
+    }
+    renderIdle();
+    if (server.answers_given !== ui.historyCount) {
+      ui.historyCount = server.answers_given;
+      loadHistory();
+    }
+  }
+
+  function renderStats() {
+    const s = ui.server;
+    const b = s.batch;
+    $("stat-iteration").textContent = b ? b.iteration : "–";
+    $("stat-left").textContent = b ? `${b.n_left} of ${b.n_queries}` : "none pending";
+    $("stat-labels").textContent = `${s.labels_given} (${s.answers_given} answers)`;
+    $("stat-budget").textContent = s.budget_left === null ? "no limit" : `${s.budget_left} of ${s.max_labels}`;
+    $("stat-time").textContent = b && b.seconds_left !== null ? formatSeconds(b.seconds_left) : "no limit";
+  }
+
+  function formatSeconds(seconds) {
+    const s = Math.round(seconds);
+    const m = Math.floor(s / 60);
+    return m > 0 ? `${m} min ${String(s % 60).padStart(2, "0")} s` : `${s} s`;
+  }
+
+  function renderIdle() {
+    const s = ui.server;
+    const parts = [`Run ${s.run_id}`, `answers are recorded as "${s.labeler_name}"`];
+    if (s.mode === "standalone") parts.push("standalone server");
+    if (s.read_only) parts.push("read-only");
+    const b = s.batch;
+    if (b && s.mode === "standalone" && !b.asker_running) {
+      parts.push(`the run that asked (pid ${b.asker_pid}) is not running: answers given here are stored, and a run ` +
+        "resumed with RecordedLabeler uses them");
+    }
+    $("run-text").textContent = parts.join(" · ");
+  }
+
+  // --------------------------------------------------------------------------------------------- rendering
+  function actionName(action) {
+    const names = batch().action_names;
+    return action >= 0 && action < names.length ? names[action] : `action ${action}`;
+  }
+
+  function statusOf(q) {
+    if (q.answer) {
+      if (q.answer.answer === "corrected") return ["corrected", `corrected (${Object.keys(q.answer.actions).length})`];
+      return [q.answer.answer, q.answer.answer === "all_good" ? "all good" : "skipped"];
+    }
+    const d = ui.drafts.get(q.segment_index);
+    return ["pending", d && d.mode ? "draft" : "to answer"];
+  }
+
+  function renderSegmentList() {
+    const list = $("segment-list");
+    const items = batch().queries.map((q, index) => {
+      const li = document.createElement("li");
+      const button = document.createElement("button");
+      button.type = "button";
+      button.classList.toggle("current", index === ui.current);
+      const name = document.createElement("span");
+      name.textContent = `segment ${q.segment_index}`;
+      const status = document.createElement("span");
+      const [kind, text] = statusOf(q);
+      status.className = `status ${kind}`;
+      status.textContent = text;
+      button.append(name, status);
+      button.addEventListener("click", () => { button.blur(); selectSegment(index); });
+      li.append(button);
+      return li;
+    });
+    list.replaceChildren(...items);
+  }
+
+  function frameUrl(q, step) {
+    return `/api/frames/${encodeURIComponent(batch().batch_id)}/${q.segment_index}/${step}.png`;
+  }
+
+  function renderSegment() {
+    const q = query();
+    const b = batch();
+    stopPlaying();
+    $("segment-title").textContent =
+      `Segment ${q.segment_index} · iteration ${q.iteration} · ${q.length} steps` + (q.env_index ? ` · env ${q.env_index}` : "");
+    $("frame").hidden = !q.has_frames;
+    $("no-frames").hidden = q.has_frames;
+    const cards = [];
+    for (let step = 0; step < q.length; step++) {
+      const li = document.createElement("li");
+      li.className = "card";
+      li.dataset.step = String(step);
+      if (q.has_frames) {
+        const img = document.createElement("img");
+        img.src = frameUrl(q, step);
+        img.alt = `step ${step}`;
+        img.addEventListener("load", () => li.classList.toggle("pixel", img.naturalWidth < 320));
+        li.append(img);
+      }
+      const stepText = document.createElement("span");
+      stepText.className = "step";
+      stepText.textContent = `step ${step}` + (q.rewards[step] ? ` · reward ${q.rewards[step]}` : "");
+      const agent = document.createElement("span");
+      agent.className = "agent";
+      agent.textContent = `agent: ${actionName(q.actions[step])}`;
+      agent.title = agent.textContent;
+      const select = document.createElement("select");
+      select.setAttribute("aria-label", `Correction for step ${step}`);
+      const keep = document.createElement("option");
+      keep.value = "keep";
+      keep.textContent = "[keep]";
+      select.append(keep);
+      for (let action = 0; action < b.n_actions; action++) {
+        const option = document.createElement("option");
+        option.value = String(action);
+        option.textContent = `${action < 10 ? action + ": " : ""}${actionName(action)}` +
+          (action === q.actions[step] ? " (agent)" : "");
+        select.append(option);
+      }
+      select.addEventListener("change", () => {
+        setChoice(step, select.value === "keep" ? null : Number(select.value));
+        select.blur();
+      });
+      li.addEventListener("click", (event) => { if (event.target !== select) showFrame(step); });
+      li.append(stepText, agent, select);
+      cards.push(li);
+    }
+    $("filmstrip").replaceChildren(...cards);
+    showFrame(Math.min(ui.frame, q.length - 1));
+    renderAnswer();
+  }
+
+  function renderCards() {
+    const q = query();
+    const d = draftOf(q);
+    const given = q.answer && q.answer.answer === "corrected" ? q.answer.actions : null;
+    for (const li of $("filmstrip").children) {
+      const step = Number(li.dataset.step);
+      const chosen = given ? (given[String(step)] ?? null) : (d.choices.has(step) ? d.choices.get(step) : null);
+      const select = li.querySelector("select");
+      select.value = chosen === null ? "keep" : String(chosen);
+      select.disabled = Boolean(q.answer);
+      li.classList.toggle("corrected", chosen !== null && (given !== null || d.mode !== "no"));
+      li.classList.toggle("current", step === ui.frame);
+    }
+    const section = $("segment");
+    section.classList.toggle("mode-no", !q.answer && d.mode === "no");
+    section.classList.toggle("answered", Boolean(q.answer));
+  }
+
+  function showFrame(step) {
+    const q = query();
+    ui.frame = Math.max(0, Math.min(step, q.length - 1));
+    if (q.has_frames) {
+      const img = $("frame");
+      img.src = frameUrl(q, ui.frame);
+      img.onload = () => img.classList.toggle("pixel", img.naturalWidth < 320);
+    }
+    const overlay = $("overlay");
+    const agent = document.createElement("span");
+    agent.textContent = `step ${ui.frame} · agent: ${actionName(q.actions[ui.frame])}`;
+    overlay.replaceChildren(agent);
+    const chosen = chosenAt(ui.frame);
+    if (chosen !== null) {
+      const fix = document.createElement("span");
+      fix.className = "fix";
+      fix.textContent = ` → ${actionName(chosen)}`;
+      overlay.append(fix);
+    }
+    $("frame-counter").textContent = `frame ${ui.frame + 1} / ${q.length}`;
+    const card = $("filmstrip").children[ui.frame];
+    if (card) card.scrollIntoView({ block: "nearest", inline: "nearest" });
+    renderCards();
+  }
+
+  function chosenAt(step) {
+    const q = query();
+    if (q.answer) return q.answer.answer === "corrected" ? (q.answer.actions[String(step)] ?? null) : null;
+    const d = draftOf(q);
+    return d.mode !== "no" && d.choices.has(step) ? d.choices.get(step) : null;
+  }
+
+  function renderAnswer() {
+    const q = query();
+    if (!q) return;
+    const b = batch();
+    const d = draftOf(q);
+    $("btn-yes").classList.toggle("selected", q.answer ? q.answer.answer === "corrected" : d.mode === "yes");
+    $("btn-no").classList.toggle("selected", q.answer ? q.answer.answer === "all_good" : d.mode === "no");
+    const canAnswer = !q.answer && b.open;
+    for (const id of ["btn-yes", "btn-no", "btn-skip"]) $(id).disabled = !canAnswer;
+    $("btn-submit").disabled = !canAnswer || ui.sending || !(d.mode === "no" || (d.mode === "yes" && d.choices.size > 0));
+    let summary;
+    if (q.answer) {
+      summary = `Answered and stored: ${describe(q.answer.answer, Object.keys(q.answer.actions).length, q.length)}.`;
+    } else if (!b.open) {
+      summary = b.n_left > 0 && !ui.server.read_only
+        ? "This batch no longer takes answers (the wait timed out)."
+        : "This server takes no answers.";
+    } else if (d.mode === "no") {
+      summary = `All ${q.length} steps will be labeled with the agent's own actions.`;
+    } else if (d.mode === "yes" && d.choices.size > 0) {
+      const parts = [...d.choices.entries()].sort((x, y) => x[0] - y[0]).map(([s, a]) => `step ${s} → ${actionName(a)}`);
+      summary = `${d.choices.size} correction${d.choices.size > 1 ? "s" : ""}: ${parts.join(", ")}.`;
+    } else if (d.mode === "yes") {
+      summary = "Pick the better action on the frames to correct (keys 0–9 or ↑ ↓); [keep] leaves the agent's.";
+    } else {
+      summary = "Watch the segment, then answer Yes (and pick corrections) or No.";
+    }
+    $("answer-summary").textContent = summary;
+    renderCards();
+  }
+
+  function describe(kind, nCorrections, length) {
+    if (kind === "all_good") return `all good (${length} labels)`;
+    if (kind === "skipped") return "skipped (no label)";
+    return `${nCorrections} correction${nCorrections > 1 ? "s" : ""}`;
+  }
+
+  function showMessage(text, kind) {
+    const el = $("message");
+    el.textContent = text;
+    el.className = kind || "";
+  }
+
+  // ------------------------------------------------------------------------------------------------ actions
+  function selectSegment(index) {
+    const b = batch();
+    if (!b || index < 0 || index >= b.queries.length) return;
+    ui.current = index;
+    ui.frame = 0;
+    renderSegmentList();
+    renderSegment();
+  }
+
+  function setMode(mode) {
+    const q = query();
+    if (!q || q.answer || !batch().open) return;
+    draftOf(q).mode = mode;
+    renderSegmentList();
+    renderAnswer();
+    showFrame(ui.frame);
+  }
+
+  function setChoice(step, action) {
+    const q = query();
+    if (!q) return;
+    if (q.answer || !batch().open) {
+      showMessage("This segment is already answered: its answer is stored and final.", "error");
+      renderCards();
+      return;
+    }
+    if (action !== null && (action < 0 || action >= batch().n_actions)) return;
+    const d = draftOf(q);
+    if (action === null) d.choices.delete(step);
+    else {
+      d.choices.set(step, action);
+      d.mode = "yes";
+    }
+    renderSegmentList();
+    renderAnswer();
+    showFrame(step);
+  }
+
+  function cycleChoice(direction) {
+    const q = query();
+    if (!q) return;
+    const options = [null, ...Array.from({ length: batch().n_actions }, (_, k) => k)];
+    const d = draftOf(q);
+    const now = d.choices.has(ui.frame) ? d.choices.get(ui.frame) : null;
+    const next = options[(options.indexOf(now) + direction + options.length) % options.length];
+    setChoice(ui.frame, next);
+  }
+
+  function togglePlay() {
+    if (ui.timer) {
+      stopPlaying();
+      return;
+    }
+    const q = query();
+    if (!q) return;
+    if (ui.frame >= q.length - 1) showFrame(0);
+    const fps = Number($("speed").value) || 4;
+    ui.timer = setInterval(() => {
+      if (ui.frame >= query().length - 1) stopPlaying();
+      else showFrame(ui.frame + 1);
+    }, 1000 / fps);
+    $("btn-play").textContent = "⏸ pause";
+  }
+
+  function stopPlaying() {
+    if (ui.timer) clearInterval(ui.timer);
+    ui.timer = null;
+    $("btn-play").textContent = "▶ play";
+  }
+
+  async function submit(kind) {
+    const q = query();
+    const b = batch();
+    if (!q || q.answer || !b.open || ui.sending) return;
+    const d = draftOf(q);
+    kind = kind || (d.mode === "no" ? "all_good" : d.mode === "yes" ? "corrected" : null);
+    if (kind === null) {
+      showMessage("Answer Yes (and pick corrections) or No first.", "error");
+      return;
+    }
+    if (kind === "corrected" && d.choices.size === 0) {
+      showMessage("Pick at least one corrective action, or answer No, all good.", "error");
+      return;
+    }
+    const actions = {};
+    if (kind === "corrected") for (const [step, action] of d.choices) actions[String(step)] = action;
+    const body = { batch_id: b.batch_id, iteration: q.iteration, segment_index: q.segment_index, answer: kind, actions };
+    ui.sending = true;
+    renderAnswer();
+    showMessage("Sending…");
+    try {
+      const response = await fetch("/api/answers", {
+        method: "POST",
+        credentials: "same-origin",
+        headers: { "Content-Type": "application/json" },
+        body: JSON.stringify(body),
+      });
+      if (!response.ok) {
+        showMessage(`Not stored — ${await errorText(response)}`, "error");
+        return;
+      }
+      const result = await response.json();
+      q.answer = { answer: kind, actions };
+      showMessage(`Stored: segment ${q.segment_index}, ${describe(kind, Object.keys(actions).length, q.length)}.`, "ok");
+      const next = b.queries.findIndex((other) => !other.answer);
+      renderSegmentList();
+      if (next >= 0) selectSegment(next);
+      else renderAnswer();
+      void result;
+    } catch (error) {
+      showMessage(`Not stored — ${error.message}. Try again.`, "error");
+    } finally {
+      ui.sending = false;
+      renderAnswer();
+    }
+  }
+
+  async function loadHistory() {
+    try {
+      const data = await getJSON("/api/answers?limit=25");
+      const rows = data.answers.map((a) => {
+        const tr = document.createElement("tr");
+        const cells = [a.iteration, a.segment_index, a.answer.replace("_", " "), a.n_labels, a.labeler_name,
+          new Date(a.created_at * 1000).toLocaleTimeString()];
+        for (const value of cells) {
+          const td = document.createElement("td");
+          td.textContent = String(value);
+          tr.append(td);
+        }
+        return tr;
+      });
+      $("history-rows").replaceChildren(...rows);
+    } catch (_) {
+      // the next state poll reports the connection
+    }
+  }
+
+  // --------------------------------------------------------------------------------------------- controls
+  const clicks = {
+    "btn-first": () => showFrame(0),
+    "btn-prev": () => showFrame(ui.frame - 1),
+    "btn-play": togglePlay,
+    "btn-next": () => showFrame(ui.frame + 1),
+    "btn-last": () => showFrame(query().length - 1),
+    "btn-yes": () => setMode("yes"),
+    "btn-no": () => setMode("no"),
+    "btn-submit": () => submit(),
+    "btn-skip": () => submit("skipped"),
+    "help-toggle": () => { $("help").hidden = !$("help").hidden; },
+  };
+  for (const [id, handler] of Object.entries(clicks)) {
+    $(id).addEventListener("click", (event) => {
+      event.currentTarget.blur();  // so Space and Enter stay the page's shortcuts
+      if (id === "help-toggle" || query()) handler();
+    });
+  }
+  $("speed").addEventListener("change", () => {
+    $("speed").blur();
+    if (ui.timer) { stopPlaying(); togglePlay(); }
+  });
+
+  document.addEventListener("keydown", (event) => {
+    if (event.ctrlKey || event.metaKey || event.altKey) return;
+    const key = event.key;
+    if (key === "?") {
+      $("help").hidden = !$("help").hidden;
+      event.preventDefault();
+      return;
+    }
+    const q = query();
+    if (!q) return;
+    let handled = true;
+    if (key === "ArrowLeft") showFrame(ui.frame - 1);
+    else if (key === "ArrowRight") showFrame(ui.frame + 1);
+    else if (key === "Home") showFrame(0);
+    else if (key === "End") showFrame(q.length - 1);
+    else if (key === " ") togglePlay();
+    else if (key === "ArrowUp") cycleChoice(-1);
+    else if (key === "ArrowDown") cycleChoice(1);
+    else if (/^[0-9]$/.test(key)) setChoice(ui.frame, Number(key));
+    else if (key === "k" || key === "K" || key === "Backspace" || key === "Delete") setChoice(ui.frame, null);
+    else if (key === "y" || key === "Y") setMode("yes");
+    else if (key === "n" || key === "N") setMode("no");
+    else if (key === "Enter") submit();
+    else if (key === "[" || key === "PageUp") selectSegment(ui.current - 1);
+    else if (key === "]" || key === "PageDown") selectSegment(ui.current + 1);
+    else handled = false;
+    if (handled) event.preventDefault();
+  });
+
+  poll();
+})();
