@@ -9,6 +9,7 @@ import zipfile
 
 import numpy as np
 import pytest
+import yaml
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from sb3_icopro import ICoPro
@@ -90,3 +91,23 @@ def test_continue_keeps_the_labels_and_adds_more(trained):
     assert len(continued_actions) > len(actions)
     assert np.array_equal(continued_actions[: len(actions)], actions)
     assert np.array_equal(continued_observations[: len(actions)], observations)
+
+
+def test_atari_train_and_enjoy_through_the_cli(tmp_path):
+    atari = ["--algo", "icopro", "--env", "BoxingNoFrameskip-v4", "-f", "logs"]
+    tiny = ["labeler:None", "queries_per_iteration:0", "steps_per_iteration:50", "segment_length:5"]
+    tiny += ["propagation_recent_iterations:2", "buffer_size:200", "labeled_buffer_size:10"]
+    run_module("sb3_icopro.train", *atari, "-n", "100", "--seed", "0", "--eval-freq", "-1", "-params", *tiny, cwd=tmp_path)
+    output = run_module("sb3_icopro.enjoy", *atari, "--no-render", "-n", "100", cwd=tmp_path)
+    assert "Stacking 4 frames" in output
+
+
+def test_enjoy_uses_the_evaluation_wrapper(tmp_path):
+    from sb3_icopro.enjoy import _saved_hyperparams_for_eval
+
+    wrapper = [{"sb3_icopro.envs.atari.AtariProxyWrapper": {"terminal_on_life_loss": False}}]
+    (tmp_path / "config.yml").write_text(
+        yaml.dump({"env_wrapper": ["sb3_icopro.envs.atari.AtariProxyWrapper"], "eval_env_wrapper": wrapper})
+    )
+    hyperparams, _ = _saved_hyperparams_for_eval(str(tmp_path), test_mode=True)
+    assert hyperparams["env_wrapper"] == wrapper and "eval_env_wrapper" not in hyperparams
