@@ -237,3 +237,19 @@ def test_atari_ram_in_info():
         env = make_atari_env("PongNoFrameskip-v4", ram_in_info=True)
         env.reset(seed=0)
         assert env.step(0)[0].shape == (84, 84, 1)
+
+
+@pytest.mark.parametrize("fast", [True, False])
+def test_labeler_config_is_the_env_config_with_true_reward_weights(fast):
+    from sb3_icopro.envs.highway import labeler_config
+
+    config, env_config = labeler_config(fast), make_highway_env(fast=fast).unwrapped.config
+    for key in ("lanes_count", "vehicles_count", "duration", "observation", "action", "policy_frequency"):
+        assert config[key] == env_config[key]
+    true = HIGHWAY_REWARDS[TRUE_REWARD_PRESET]
+    assert (config["collision_reward"], config["high_speed_reward"], config["lane_change_reward"]) == (
+        true.collision,
+        true.high_speed,
+        true.lane_change,
+    )
+    assert config["reward_speed_range"] == [21.0, 25.0]

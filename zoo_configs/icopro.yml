@@ -61,17 +61,30 @@ sb3_icopro/HighwayProxy-v0: &highway
   buffer_size: 150000  # the whole run (the propagation window is 100 x 1000)
   labeled_buffer_size: 15000  # 150 iterations x 10 queries x 10 steps
   # The reference labels with a Rainbow agent trained on the true reward. Here: the rule-based driver of
-  # sb3_icopro.experts (being written: this spec is valid once sb3_icopro.experts.highway lands).
+  # sb3_icopro.experts.highway, set up from the env's config and the true reward's weights.
   labeler:
     class: sb3_icopro.labelers.OracleLabeler
     kwargs:
-      model: {class: sb3_icopro.experts.highway.HighwayExpert}
+      model:
+        class: sb3_icopro.experts.highway.HighwayExpert
+        method: from_config
+        kwargs:
+          config: {class: sb3_icopro.envs.highway.labeler_config, kwargs: {fast: false}}
       corrections_per_segment: 1
 
 # The same on highway-fast-v0 (3 lanes, 20 vehicles, 30 decisions an episode, about 40 env steps/s on a CPU), with
 # the reference's observation, actions and rewards. Not a paper setting: a cheaper stand-in for highway-v0.
 sb3_icopro/HighwayFastProxy-v0:
   <<: *highway
+  labeler:
+    class: sb3_icopro.labelers.OracleLabeler
+    kwargs:
+      model:
+        class: sb3_icopro.experts.highway.HighwayExpert
+        method: from_config
+        kwargs:
+          config: {class: sb3_icopro.envs.highway.labeler_config, kwargs: {fast: true}}
+      corrections_per_segment: 1
 
 # Atari <Game>NoFrameskip-v4 with the reference preprocessing (noop 30, frame skip 4, FIRE reset, 84x84 gray,
 # 4 stacked frames, life loss terminal in training only) and the sign-clipped score as the proxy; judged on the raw

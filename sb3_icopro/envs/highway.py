@@ -241,3 +241,29 @@ def make_highway_env(
     env = HighwayRewardWrapper(env, true_reward)
     env = ProxyRewardWrapper(env, FeatureProxy(proxy))
     return gym.wrappers.FlattenObservation(env)
+
+
+def labeler_config(fast: bool = False, reward: str | LinearReward = TRUE_REWARD_PRESET) -> dict[str, Any]:
+    """The full highway-env config of :func:`make_highway_env`'s env, with ``reward``'s weights under highway-env's
+    names (``collision_reward``, ``right_lane_reward``, ``high_speed_reward``, ``lane_change_reward``,
+    ``reward_speed_range``).
+
+    What a driver that reads an env config needs to decode the observation and to value states as ``reward``
+    does, without building the env: e.g. ``HighwayExpert.from_config(labeler_config())`` in a YAML labeler spec.
+
+    :param fast: the config of the fast variant
+    :param reward: the reward the driver should pursue (the true reward by default)
+    """
+    from highway_env.envs.highway_env import HighwayEnv, HighwayEnvFast
+
+    linear = linear_reward(reward)
+    config = (HighwayEnvFast if fast else HighwayEnv).default_config()
+    config.update(FAST_CONFIG if fast else REFERENCE_CONFIG)
+    config.update(
+        collision_reward=linear.collision,
+        right_lane_reward=linear.right_lane,
+        high_speed_reward=linear.high_speed,
+        lane_change_reward=linear.lane_change,
+        reward_speed_range=list(SPEED_RANGE),
+    )
+    return config

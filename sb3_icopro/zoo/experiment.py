@@ -20,6 +20,7 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 import rl_zoo3.exp_manager
+import rl_zoo3.utils
 from rl_zoo3.exp_manager import ExperimentManager
 from rl_zoo3.hyperparams_opt import HYPERPARAMS_SAMPLER
 from rl_zoo3.utils import get_wrapper_class
@@ -27,7 +28,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_icopro.callbacks import TrueRewardEvalCallback, TrueRewardLoggerCallback
-from sb3_icopro.zoo.algos import ALGOS
+from sb3_icopro.zoo.algos import ALGOS, register_algos
 from sb3_icopro.zoo.specs import build_from_spec, is_spec
 
 CONFIG_DIR = pathlib.Path(__file__).resolve().parents[2] / "zoo_configs"
@@ -67,6 +68,8 @@ class ICoProExperimentManager(ExperimentManager):
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
+        if self.algo in ALGOS and self.algo not in rl_zoo3.utils.ALGOS:
+            register_algos()
         default = CONFIG_DIR / f"{self.algo}.yml"
         if kwargs.get("config") is None and self.algo in ALGOS and default.is_file():
             self.config = str(default)
