@@ -73,7 +73,7 @@ class AtariProxyWrapper(gym.Wrapper):
         env = ProxyRewardWrapper(env, proxy)
         if terminal_on_life_loss:
             env = EpisodicLifeEnv(env)
-        if "FIRE" in env.unwrapped.get_action_meanings():  # type: ignore[attr-defined]
+        if "FIRE" in env.unwrapped.get_action_meanings():  # type: ignore[attr-defined,union-attr]
             env = FireResetEnv(env)
         env = WarpFrame(env, width=screen_size, height=screen_size)
         if ram_in_info:
