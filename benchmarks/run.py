@@ -152,7 +152,8 @@ def run_one(spec: RunSpec) -> list[dict[str, Any]]:
     algo = ALGOS[spec.algo]
     kwargs = algo_kwargs(task, algo)
     if algo.uses_labels:
-        kwargs.update(labeler=make_labeler(spec.labeler, expert), max_labels=spec.budget)
+        labeler = make_labeler(spec.labeler, expert, int(eval_env.action_space.n), seed=spec.seed)
+        kwargs.update(labeler=labeler, max_labels=spec.budget)
     model = algo.cls(task.policy, task.make_env(spec.seed), seed=spec.seed, **kwargs)
 
     def greedy(obs: Any, info: dict[str, Any]) -> int:

@@ -164,7 +164,7 @@ ALGORITHM_NAMES = (*ALGOS, LABELER_AS_POLICY)
 ICOPRO_ONLY = {"use_finetune", "use_pseudo_labels", "finetune_max_epochs", "finetune_target_accuracy"}
 
 
-def make_labeler(name: str, expert: ScriptedExpert) -> Labeler:
+def make_labeler(name: str, expert: ScriptedExpert, n_actions: int, seed: int) -> Labeler:
     """``expert``: the scripted expert, one correction per segment; ``noisy``: the same, 30% random corrections."""
     oracle = OracleLabeler(expert, corrections_per_segment=1)
     if name == "expert":
@@ -172,7 +172,7 @@ def make_labeler(name: str, expert: ScriptedExpert) -> Labeler:
     if name == "noisy":
         from sb3_icopro.labelers import NoisyLabeler
 
-        return NoisyLabeler(oracle, random_action_prob=0.3)
+        return NoisyLabeler(oracle, random_action_prob=0.3, n_actions=n_actions, seed=seed)
     raise ValueError(f"Unknown labeler {name!r}: expected 'expert' or 'noisy'")
 
 
