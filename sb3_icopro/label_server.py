@@ -26,11 +26,9 @@ import uvicorn
 from sb3_icopro.labelers.store import LabelStore, LabelStoreError
 from sb3_icopro.web.app import create_app, new_token
 from sb3_icopro.web.batch import PendingBatch
-from sb3_icopro.web.labeler import DEFAULT_STORE, PENDING_DIR, RUN_FILE
+from sb3_icopro.web.labeler import DEFAULT_STORE, PENDING_DIR, RUN_FILE, TOKEN_ENV
 from sb3_icopro.web.server import LOCALHOST, bind_socket, url_of, uvicorn_config
 from sb3_icopro.web.state import LabelingState, LabelStoreWorker
-
-TOKEN_ENV = "SB3_ICOPRO_LABEL_TOKEN"
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:

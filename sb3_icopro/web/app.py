@@ -137,6 +137,10 @@ def create_app(state: LabelingState, token: str, max_body_bytes: int = MAX_BODY_
     def index() -> HTMLResponse:
         return HTMLResponse(_static_text("index.html"))
 
+    @app.get("/favicon.ico")
+    def favicon() -> Response:
+        return Response(status_code=204)
+
     @app.get("/static/{name}")
     def static(name: str) -> Response:
         if name not in _STATIC:

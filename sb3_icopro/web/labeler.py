@@ -23,6 +23,7 @@ RUN_FILE = "labeler.json"
 RUN_FORMAT = "sb3_icopro.web.run/1"
 PENDING_DIR = "pending"
 DEFAULT_STORE = "labels.sqlite"
+TOKEN_ENV = "SB3_ICOPRO_LABEL_TOKEN"
 
 
 class WebLabeler(Labeler):
@@ -49,7 +50,8 @@ class WebLabeler(Labeler):
     :param host: address to listen on. Keep the default (this machine only) and reach it from elsewhere
         through an SSH tunnel (``ssh -L 8765:127.0.0.1:8765 host``)
     :param port: port to listen on; 0 picks a free one (see :attr:`port`)
-    :param token: the secret the page's URL carries; ``None`` makes a random one
+    :param token: the secret the page's URL carries; ``None`` takes ``$SB3_ICOPRO_LABEL_TOKEN`` when set, else
+        makes a random one (keep it out of config files: rl-zoo3 prints and saves hyperparameters)
     :param timeout: seconds a batch waits for answers before the unanswered queries are skipped; ``None`` waits
         for ever
     :param n_actions: size of the discrete action space; ``None`` takes it from the queries' action names (give it
@@ -100,7 +102,7 @@ class WebLabeler(Labeler):
         self.poll_interval = poll_interval
         self.n_asked = 0
         self.n_answered = 0
-        self._token = token if token is not None else new_token()
+        self._token = token or os.environ.get(TOKEN_ENV) or new_token()
         self._server: BackgroundServer | None = None
         self._worker = LabelStoreWorker(self.store_path, self.run_id)
         try:
@@ -206,7 +208,10 @@ class WebLabeler(Labeler):
         if self._server is None:
             raise LabelingInterrupted("The web labeler is closed")
         batch = PendingBatch.from_queries(queries, self.run_id, self._action_count(queries), self.timeout)
-        batch.save(self.pending_dir)
+        try:
+            batch.save(self.pending_dir)
+        except OSError as error:  # the page still works; only a standalone server or a restart could not serve it
+            logger.warning("WebLabeler: could not write the pending batch to %s (%s)", self.pending_dir, error)
         timed_out_before = self.state.n_timed_out
         self.state.publish(batch)
         self.n_asked += len(queries)

@@ -38,15 +38,18 @@
     }
   }
 
-  async function poll() {
+  async function refresh() {
     try {
       onState(await getJSON("/api/state"));
       setConnection(true);
     } catch (error) {
       setConnection(false, error.message);
-    } finally {
-      setTimeout(poll, POLL_MS);
     }
+  }
+
+  async function poll() {
+    await refresh();
+    setTimeout(poll, POLL_MS);
   }
 
   function setConnection(ok, why) {
@@ -102,7 +105,7 @@
     const b = s.batch;
     $("stat-iteration").textContent = b ? b.iteration : "–";
     $("stat-left").textContent = b ? `${b.n_left} of ${b.n_queries}` : "none pending";
-    $("stat-labels").textContent = `${s.labels_given} (${s.answers_given} answers)`;
+    $("stat-labels").textContent = `${s.labels_given} (${s.answers_given} answer${s.answers_given === 1 ? "" : "s"})`;
     $("stat-budget").textContent = s.budget_left === null ? "no limit" : `${s.budget_left} of ${s.max_labels}`;
     $("stat-time").textContent = b && b.seconds_left !== null ? formatSeconds(b.seconds_left) : "no limit";
   }
@@ -421,7 +424,8 @@
       renderSegmentList();
       if (next >= 0) selectSegment(next);
       else renderAnswer();
-      void result;
+      if (result.status === "already_stored") showMessage(`Segment ${q.segment_index} was already stored with this answer.`, "ok");
+      void refresh();
     } catch (error) {
       showMessage(`Not stored — ${error.message}. Try again.`, "error");
     } finally {
