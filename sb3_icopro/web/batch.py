@@ -156,7 +156,7 @@ class PendingBatch:
             for array in arrays.values():
                 if array.dtype.hasobject:
                     raise TypeError(f"Cannot save observations of dtype {array.dtype} (no pickle)")
-            np.savez_compressed(tmp / OBSERVATIONS_FILE, **arrays)
+            np.savez_compressed(tmp / OBSERVATIONS_FILE, **arrays)  # type: ignore[arg-type]
             for (segment_index, step), data in self._png.items():
                 (tmp / FRAMES_DIR / _frame_name(segment_index, step)).write_bytes(data)
             meta = {

@@ -127,6 +127,9 @@
         "resumed with RecordedLabeler uses them");
     }
     $("run-text").textContent = parts.join(" · ");
+    $("idle-text").textContent = s.mode === "standalone"
+      ? "No batch is waiting in this run directory. Stored answers are listed below."
+      : "Waiting for the agent's next batch of segments…";
   }
 
   // --------------------------------------------------------------------------------------------- rendering
