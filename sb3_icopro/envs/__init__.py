@@ -1,5 +1,8 @@
 """Environments and proxy rewards; importing this module registers the package's Gymnasium ids."""
 
+from sb3_icopro.envs.atari import AtariProxyWrapper, make_atari_env, make_atari_vec_env
+from sb3_icopro.envs.cartpole import make_cartpole_zero_proxy
+from sb3_icopro.envs.highway import HIGHWAY_REWARDS, TRUE_REWARD_PRESET, LinearReward, make_highway_env
 from sb3_icopro.envs.proxy import (
     PROXY_EPISODE_RETURN_KEY,
     TRUE_EPISODE_RETURN_KEY,
@@ -14,10 +17,18 @@ register_envs()
 
 __all__ = [
     "ENV_IDS",
+    "HIGHWAY_REWARDS",
     "PROXY_EPISODE_RETURN_KEY",
     "TRUE_EPISODE_RETURN_KEY",
     "TRUE_REWARD_KEY",
+    "TRUE_REWARD_PRESET",
+    "AtariProxyWrapper",
+    "LinearReward",
     "ProxyRewardWrapper",
+    "make_atari_env",
+    "make_atari_vec_env",
+    "make_cartpole_zero_proxy",
+    "make_highway_env",
     "register_envs",
     "sign_reward",
     "zero_reward",
