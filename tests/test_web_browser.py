@@ -77,7 +77,10 @@ def test_a_person_labels_a_run_by_keyboard(tmp_path: pathlib.Path) -> None:
                 lambda response: page_errors.append(f"{response.status} {response.url}") if response.status >= 400 else None,
             )
             page.goto(web.url)
-            page.wait_for_selector("#filmstrip .card img", timeout=30_000)
+            try:
+                page.wait_for_selector("#filmstrip .card img", timeout=30_000)
+            except sync_api.Error as error:
+                raise AssertionError(f"no segment shown: training {outcome}, page errors {page_errors}") from error
             assert "token=" not in page.url  # taken out of the address bar once the cookie is set
             api = httpx.Client(base_url=web.url_without_token, headers={TOKEN_HEADER: web.token})
             queries = api.get("/api/state").json()["batch"]["queries"]

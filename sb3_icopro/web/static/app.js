@@ -15,6 +15,7 @@
     drafts: new Map(),  // segment_index -> {mode: null | "yes" | "no", choices: Map(step -> action)}
     historyCount: -1,
     sending: false,
+    answeredAt: 0,      // when the last answer was stored (performance.now())
   };
 
   // The token came in the URL once; the server has set a cookie, so drop it from the address bar and history.
@@ -39,8 +40,11 @@
   }
 
   async function refresh() {
+    const asked = performance.now();
     try {
-      onState(await getJSON("/api/state"));
+      const server = await getJSON("/api/state");
+      if (asked < ui.answeredAt) return;  // asked before our last answer was stored: out of date
+      onState(server);
       setConnection(true);
     } catch (error) {
       setConnection(false, error.message);
@@ -73,7 +77,7 @@
     renderStats();
     const b = batch();
     if (!b) {
-      if (previous) showMessage("That batch is finished: training goes on. The next one will appear here.", "ok");
+      if (previous) $("idle-text").dataset.finished = String(previous.iteration);
       ui.batchId = null;
       stopPlaying();
       $("segment").hidden = true;
@@ -81,6 +85,7 @@
       $("segment-list").replaceChildren();
     } else if (b.batch_id !== ui.batchId) {
       ui.batchId = b.batch_id;
+      delete $("idle-text").dataset.finished;
       ui.drafts.clear();
       ui.current = Math.max(0, b.queries.findIndex((q) => !q.answer));
       ui.frame = 0;
@@ -127,9 +132,11 @@
         "resumed with RecordedLabeler uses them");
     }
     $("run-text").textContent = parts.join(" · ");
+    const finished = $("idle-text").dataset.finished;
     $("idle-text").textContent = s.mode === "standalone"
       ? "No batch is waiting in this run directory. Stored answers are listed below."
-      : "Waiting for the agent's next batch of segments…";
+      : (finished ? `Iteration ${finished} is done: training goes on. ` : "") +
+        "Waiting for the agent's next batch of segments…";
   }
 
   // --------------------------------------------------------------------------------------------- rendering
@@ -421,6 +428,7 @@
         return;
       }
       const result = await response.json();
+      ui.answeredAt = performance.now();
       q.answer = { answer: kind, actions };
       showMessage(`Stored: segment ${q.segment_index}, ${describe(kind, Object.keys(actions).length, q.length)}.`, "ok");
       const next = b.queries.findIndex((other) => !other.answer);
