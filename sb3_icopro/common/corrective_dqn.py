@@ -385,6 +385,7 @@ class CorrectiveDQN(DQN):
                     env_index=env_index,
                     frames=self._recorder.frames(positions, env_index),
                     action_names=action_names,
+                    n_actions=int(self.action_space.n),  # type: ignore[attr-defined]
                 )
             )
         return queries

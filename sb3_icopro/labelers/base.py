@@ -36,6 +36,7 @@ class Query:
     :param env_index: which of the vectorised environments played the segment
     :param frames: T RGB frames (H, W, 3) of the states, only when the labeler asked for them
     :param action_names: human-readable name of each action, when the environment provides them
+    :param n_actions: size of the discrete action space, when known
     """
 
     observations: Observation
@@ -48,6 +49,7 @@ class Query:
     env_index: int = 0
     frames: Sequence[np.ndarray] | None = None
     action_names: Sequence[str] | None = None
+    n_actions: int | None = None
 
     def __post_init__(self) -> None:
         length = len(self.actions)
