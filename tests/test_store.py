@@ -7,6 +7,7 @@ import os
 import select
 import signal
 import sqlite3
+import threading
 import time
 
 import numpy as np
@@ -361,3 +362,32 @@ def test_load_labels_pretrains_another_model(tmp_path):
     assert isinstance(other.observation_space, spaces.Box)
     with pytest.raises(ValueError, match="shape"):
         load_labels(LabelStore(path), other)
+
+
+def test_store_can_be_used_from_another_thread(tmp_path):
+    """learn() in a background thread must be able to record into a store opened in the main thread."""
+    store = LabelStore(tmp_path / "threads.sqlite", run_id="t")
+    errors = []
+
+    def write(segment):
+        try:
+            query = Query(
+                observations=np.zeros((2, 3), np.float32),
+                actions=np.array([0, 1]),
+                rewards=np.zeros(2),
+                infos=[{}, {}],
+                iteration=1,
+                segment_index=segment,
+                buffer_positions=np.array([0, 1]),
+            )
+            store.record([query], [Correction({1: 0})], labeler_name="thread")
+        except Exception as error:  # collected and asserted below
+            errors.append(error)
+
+    threads = [threading.Thread(target=write, args=(segment,)) for segment in range(8)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert errors == []
+    assert store.n_answers("t") == 8

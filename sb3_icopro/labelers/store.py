@@ -24,6 +24,7 @@ import logging
 import os
 import pathlib
 import sqlite3
+import threading
 import time
 import uuid
 import zlib
@@ -216,6 +217,7 @@ class LabelStore:
         self.run_id = run_id if run_id is not None else uuid.uuid4().hex
         if not self.path.exists():
             self._create(self.path)
+        self._lock = threading.RLock()
         self._connection = self._open(verify)
         interrupted = self.interrupted_writes()
         if interrupted:
@@ -261,7 +263,8 @@ class LabelStore:
             header = file.read(100)
         if len(header) < 100 or not header.startswith(_SQLITE_HEADER):
             raise self._corrupt(f"not a label store (not an SQLite database, {self.path.stat().st_size} bytes)")
-        connection = sqlite3.connect(self.path, isolation_level=None, timeout=30.0)
+        # One connection shared by the threads of this process (e.g. learn() in a thread), serialised by _lock.
+        connection = sqlite3.connect(self.path, isolation_level=None, timeout=30.0, check_same_thread=False)
         try:
             connection.execute("PRAGMA journal_mode=DELETE")
             connection.execute("PRAGMA synchronous=FULL")
@@ -311,7 +314,8 @@ class LabelStore:
 
     def _rows(self, sql: str, parameters: Sequence[Any] = ()) -> list[tuple[Any, ...]]:
         try:
-            return self._connection.execute(sql, parameters).fetchall()
+            with self._lock:
+                return self._connection.execute(sql, parameters).fetchall()
         except (sqlite3.DatabaseError, UnicodeDecodeError) as error:
             raise self._corrupt(f"damaged ({error})") from error
 
@@ -338,6 +342,12 @@ class LabelStore:
         if not queries:
             return
         keys = json.dumps([list(query.key) for query in queries])
+        with self._lock:
+            self._record_locked(queries, corrections, labeler_name, keys)
+
+    def _record_locked(
+        self, queries: Sequence[Query], corrections: Sequence[Correction], labeler_name: str, keys: str
+    ) -> None:
         connection = self._connection
         try:
             # The intent is committed first, so a writer killed mid-batch leaves a trace that is reported.
@@ -535,7 +545,7 @@ class LabelStore:
             raise FileExistsError(f"{destination} exists: salvage writes a new store")
         # A reader that skips the checks of __init__: the point is to read what it can of a damaged file.
         reader = cls.__new__(cls)
-        reader.path, reader.run_id = source, ""
+        reader.path, reader.run_id, reader._lock = source, "", threading.RLock()
         reader._connection = sqlite3.connect(f"file:{source}?mode=ro", uri=True, isolation_level=None)
         copied, dropped = 0, 0
         writers: dict[str, LabelStore] = {}
