@@ -28,6 +28,16 @@ CARTPOLE_LABELER = {
     "class": "sb3_icopro.labelers.OracleLabeler",
     "kwargs": {"model": {"class": "sb3_icopro.experts.CartPoleExpert"}, "corrections_per_segment": 2},
 }
+
+
+class PlaceholderLabeler(Labeler):
+    """Stands in for a labeler an entry leaves to the command line (never asked here)."""
+
+    def label(self, queries):
+        raise AssertionError("not asked in these tests")
+
+
+PLACEHOLDER_LABELER = {"class": "test_zoo.PlaceholderLabeler"}
 # Modules other work is adding; a config entry that names one is skipped until it exists.
 PENDING_MODULES = {
     "sb3_icopro.envs.atari_ram",
@@ -147,6 +157,13 @@ def test_callback_specs_are_built_and_config_keeps_specs(tmp_path):
     assert "!!python/object:" not in text  # no pickled object
 
 
+def test_a_run_that_queries_needs_a_labeler(tmp_path):
+    with pytest.raises(ValueError, match="has no labeler"):
+        _manager(tmp_path, CARTPOLE, labeler=None).setup_experiment()
+    model, _ = _manager(tmp_path, CARTPOLE, labeler=None, queries_per_iteration=0).setup_experiment()
+    assert model.labeler is None
+
+
 def test_evaluation_callback_reports_true_reward(tmp_path):
     manager = _manager(tmp_path, CARTPOLE)
     manager.eval_freq = 100
@@ -198,6 +215,8 @@ def test_config_entry_instantiates_and_steps(algo, key, tmp_path):
     overrides = {"buffer_size": 6000, "labeled_buffer_size": 1000} if atari else {}
     config = str(CONFIG_DIR / f"{algo}.yml")
     entry = _load_entry(algo, key)
+    if "labeler" not in entry:
+        overrides["labeler"] = PLACEHOLDER_LABELER  # these entries take the labeler from the command line
     pending_labeler = None
     try:
         manager = _manager(tmp_path / "run", env_id, algo=algo, config=config, **overrides)
@@ -207,7 +226,8 @@ def test_config_entry_instantiates_and_steps(algo, key, tmp_path):
         if pending_labeler is None or "labeler" not in entry:
             raise
         # The labeler is not written yet: check the rest of the entry without it.
-        manager = _manager(tmp_path / "retry", env_id, algo=algo, config=config, labeler=None, **overrides)
+        overrides["labeler"] = PLACEHOLDER_LABELER
+        manager = _manager(tmp_path / "retry", env_id, algo=algo, config=config, **overrides)
         try:
             model, _ = manager.setup_experiment()
         except (ModuleNotFoundError, NotImplementedError) as env_error:

@@ -28,6 +28,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_icopro.callbacks import TrueRewardEvalCallback, TrueRewardLoggerCallback
+from sb3_icopro.labelers import LabelerCallback
 from sb3_icopro.zoo.algos import ALGOS, register_algos
 from sb3_icopro.zoo.specs import build_from_spec, is_spec
 
@@ -90,8 +91,22 @@ class ICoProExperimentManager(ExperimentManager):
             hyperparams["callback"] = build_callback_specs(hyperparams["callback"])
         model_kwargs, env_wrapper, callbacks, vec_env_wrapper = super()._preprocess_hyperparams(hyperparams)
         model_kwargs = {key: build_from_spec(value) if is_spec(value) else value for key, value in model_kwargs.items()}
+        self._check_labeler(model_kwargs, callbacks)
         self.eval_env_wrapper = get_wrapper_class({"env_wrapper": eval_wrapper}) if eval_wrapper is not None else None
         return model_kwargs, env_wrapper, callbacks, vec_env_wrapper
+
+    def _check_labeler(self, model_kwargs: dict[str, Any], callbacks: list[BaseCallback]) -> None:
+        """Fail now, not at the end of the first iteration, when a run that queries has no labeler."""
+        queries = model_kwargs.get("queries_per_iteration", 1)
+        given = model_kwargs.get("labeler") is not None or any(isinstance(c, LabelerCallback) for c in callbacks)
+        if self.algo in ALGOS and queries != 0 and not given:
+            raise ValueError(
+                f"{self.algo} on {self.env_name.gym_id} has no labeler: give one in the config "
+                "(labeler: {class: ..., kwargs: ...}), on the command line "
+                '(-params \'labeler:{"class": "sb3_icopro.labelers.OracleLabeler", "method": "from_checkpoint", '
+                '"kwargs": {"path": "oracle.zip"}}\'), through a sb3_icopro.labelers.LabelerCallback in callback:, '
+                "or set queries_per_iteration:0 to train from the labels already held"
+            )
 
     def create_envs(self, n_envs: int, eval_env: bool = False, no_log: bool = False) -> VecEnv:
         if not (eval_env and self.eval_env_wrapper is not None):
