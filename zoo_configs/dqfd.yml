@@ -70,7 +70,7 @@ sb3_icopro/HighwayFastProxy-v0:
 # Atari <Game>NoFrameskip-v4 with the reference preprocessing (noop 30, frame skip 4, FIRE reset, 84x84 gray,
 # 4 stacked frames, life loss terminal in training only) and the sign-clipped score as the proxy; judged on the raw
 # score. rl-zoo3 uses this entry for any Atari id not listed below. The reference labels with Rainbow agents
-# trained on the proxy; pass one as the labeler (see above): these entries have none, and train stops at set-up
+# trained on the proxy; pass one as the labeler (see icopro.yml's header): these entries have none, and train stops at set-up
 # until one is given.
 atari: &atari
   env_wrapper:
