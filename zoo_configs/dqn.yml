@@ -1,0 +1,58 @@
+# DQN on the proxy reward only (SB3's own DQN, no labels): the baseline that shows what the proxy alone teaches.
+#   python -m sb3_icopro.train --algo dqn --env <id> -conf zoo_configs/dqn.yml
+# Same network, learning rate, batch, discount, n-step returns and env steps as icopro.yml. Unlike ICoPro it needs its
+# own exploration (epsilon annealed from 1 to 0.05 over the first 10%), because it has no labels to learn from, and
+# it updates every 4 steps with the target network copied once per ICoPro iteration.
+
+sb3_icopro/CartPoleZeroProxy-v1:
+  n_timesteps: 5000
+  policy: MlpPolicy
+  learning_rate: !!float 1e-4
+  batch_size: 128
+  buffer_size: 10000
+  learning_starts: 500
+  train_freq: 4
+  gradient_steps: 1
+  target_update_interval: 500
+  n_steps: 5
+  exploration_fraction: 0.1
+  exploration_final_eps: 0.05
+
+sb3_icopro/HighwayProxy-v0: &highway
+  env_kwargs:
+    proxy: lane_change
+  n_timesteps: 150000
+  policy: MlpPolicy
+  learning_rate: !!float 1e-4
+  batch_size: 128
+  buffer_size: 100000
+  learning_starts: 1000
+  train_freq: 4
+  gradient_steps: 1
+  target_update_interval: 1000
+  n_steps: 20
+  gamma: 0.99
+  exploration_fraction: 0.1
+  exploration_final_eps: 0.05
+
+sb3_icopro/HighwayFastProxy-v0:
+  <<: *highway
+
+atari: &atari
+  env_wrapper:
+    - sb3_icopro.envs.atari.AtariProxyWrapper
+  eval_env_wrapper:
+    - sb3_icopro.envs.atari.AtariProxyWrapper: {terminal_on_life_loss: false}
+  frame_stack: 4
+  policy: CnnPolicy
+  n_timesteps: !!float 2e6
+  learning_rate: !!float 1e-4
+  batch_size: 128
+  buffer_size: 320000  # ICoPro's propagation window (64 x 5000 steps); about 18 GB with next observations
+  learning_starts: 5000
+  train_freq: 4
+  gradient_steps: 1
+  target_update_interval: 5000
+  n_steps: 20
+  exploration_fraction: 0.1
+  exploration_final_eps: 0.01
