@@ -181,6 +181,9 @@ def _entries() -> list[tuple[str, str]]:
 
 
 ENTRIES = _entries()
+# dqn.yml configures SB3's own DQN on the proxy reward (no labels); the other files configure corrective algorithms.
+CORRECTIVE_ENTRIES = [(algo, key) for algo, key in ENTRIES if algo in ALGOS]
+DQN_ENTRIES = [(algo, key) for algo, key in ENTRIES if algo == "dqn"]
 # "atari" is rl-zoo3's entry for Atari ids without their own; Breakout is a game without one.
 ATARI_FALLBACK_ID = "BreakoutNoFrameskip-v4"
 
@@ -190,11 +193,11 @@ def _load_entry(algo: str, key: str) -> dict:
 
 
 def test_every_registered_algorithm_has_a_config():
-    assert {algo for algo, _ in ENTRIES} == set(ALGOS)
+    assert {algo for algo, _ in ENTRIES} == {*ALGOS, "dqn"}
     assert ("icopro", CARTPOLE) in ENTRIES
 
 
-@pytest.mark.parametrize(("algo", "key"), ENTRIES)
+@pytest.mark.parametrize(("algo", "key"), CORRECTIVE_ENTRIES)
 def test_config_buffers_hold_a_whole_run(algo, key):
     entry = _load_entry(algo, key)
     iterations = int(entry["n_timesteps"]) // entry["steps_per_iteration"]
@@ -207,7 +210,7 @@ def _pending_module(error: Exception) -> str | None:
     return name if name in PENDING_MODULES else None
 
 
-@pytest.mark.parametrize(("algo", "key"), ENTRIES)
+@pytest.mark.parametrize(("algo", "key"), CORRECTIVE_ENTRIES)
 def test_config_entry_instantiates_and_steps(algo, key, tmp_path):
     env_id = ATARI_FALLBACK_ID if key == "atari" else key
     atari = rl_zoo3.exp_manager.ExperimentManager.is_atari(env_id)
@@ -251,3 +254,20 @@ def test_config_entry_instantiates_and_steps(algo, key, tmp_path):
     env.close()
     if pending_labeler is not None:
         pytest.skip(f"{key}: all but the labeler checked; it needs {pending_labeler}, not written yet")
+
+
+@pytest.mark.parametrize(("algo", "key"), DQN_ENTRIES)
+def test_dqn_config_entry_instantiates_and_steps(algo, key, tmp_path):
+    """The proxy-only DQN baseline's entries build SB3's DQN on the same tasks, which report the true reward."""
+    env_id = ATARI_FALLBACK_ID if key == "atari" else key
+    atari = rl_zoo3.exp_manager.ExperimentManager.is_atari(env_id)
+    overrides = {"buffer_size": 6000} if atari else {}
+    manager = _manager(tmp_path / "run", env_id, algo=algo, config=str(CONFIG_DIR / "dqn.yml"), **overrides)
+    model, _ = manager.setup_experiment()
+    assert type(model).__name__ == "DQN"
+    env = model.get_env()
+    obs = env.reset()
+    for _ in range(2):
+        obs, _, _, infos = env.step(model.predict(obs)[0])
+        assert TRUE_REWARD_KEY in infos[0]
+    env.close()
