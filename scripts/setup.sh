@@ -12,7 +12,7 @@ $PIP install --quiet --upgrade pip 2>&1 | grep -v "^WARNING: Location" || true
 if ! .venv/bin/python -c "import torch" 2>/dev/null; then
   $PIP install --quiet torch==2.13.0 2>&1 | grep -v "^WARNING: Location" || true
 fi
-TORCH_VERSION=$(.venv/bin/python -c "import torch; print(torch.__version__.split('+')[0])")
+TORCH_VERSION=$(.venv/bin/python -c "import torch; print(torch.__version__.split('+')[0])" 2>/dev/null)
 # Keep whatever torch is installed: a constraint stops any dependency from upgrading it.
 echo "torch==${TORCH_VERSION}" > .venv/torch-constraint.txt
 $PIP install --quiet -c .venv/torch-constraint.txt -e ".[envs,zoo,web,bench,tests]" 2>&1 | grep -v "^WARNING: Location" || true
