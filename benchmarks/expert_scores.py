@@ -1,0 +1,167 @@
+"""Measure the scripted experts' true returns, beside a trivial baseline for each task, and write them as JSON.
+
+    python benchmarks/expert_scores.py                      # every task, about 5 minutes on 2 cores
+    python benchmarks/expert_scores.py --tasks pong --episodes 5
+
+Tasks: ``highway-fast`` (highway-fast-v0, its default config and reward), ``highway-reference`` (highway-v0 in the
+ICoPro reference setting, highway-env's own reward), ``highway-fast-proxy`` (``sb3_icopro/HighwayFastProxy-v0``,
+the project's true reward), ``pong`` and ``freeway`` (SB3's AtariWrapper, raw game score of whole games).
+Episode ``i`` uses seed ``i``. The experts play with ``role="policy"``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import platform
+import sys
+import time
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from sb3_icopro.experts import FreewayExpert, HighwayExpert, PongExpert
+
+RESULTS = pathlib.Path(__file__).resolve().parent / "results" / "expert_scores.json"
+
+# highway-v0 as the ICoPro reference code configures it.
+HIGHWAY_REFERENCE = {
+    "observation": {
+        "type": "Kinematics",
+        "vehicles_count": 5,
+        "features": ["presence", "x", "y", "vx", "vy", "cos_h", "sin_h"],
+        "absolute": False,
+    },
+    "action": {"type": "DiscreteMetaAction", "target_speeds": np.linspace(19, 30, 12).tolist()},
+    "lanes_count": 5,
+    "vehicles_count": 40,
+    "duration": 50,
+    "policy_frequency": 1,
+    "simulation_frequency": 5,
+    "vehicles_density": 1,
+}
+
+Policy = Callable[[Any, dict[str, Any]], int]
+
+
+def make_env(task: str) -> gym.Env:
+    if task.startswith("highway"):
+        import highway_env  # noqa: F401  (registers the ids)
+
+        if task == "highway-fast":
+            return gym.make("highway-fast-v0")
+        if task == "highway-reference":
+            return gym.make("highway-v0", config=HIGHWAY_REFERENCE)
+        import sb3_icopro.envs  # noqa: F401  (registers sb3_icopro/...)
+
+        return gym.make("sb3_icopro/HighwayFastProxy-v0")
+    import ale_py
+    from stable_baselines3.common.atari_wrappers import AtariWrapper
+
+    from sb3_icopro.envs.atari_ram import AtariRamInfoWrapper
+
+    gym.register_envs(ale_py)
+    game = {"pong": "Pong", "freeway": "Freeway"}[task]
+    # Whole games, raw score: no life-loss episodes, no clipping.
+    return AtariRamInfoWrapper(AtariWrapper(gym.make(f"{game}NoFrameskip-v4"), terminal_on_life_loss=False, clip_reward=False))
+
+
+def policies(task: str, env: gym.Env) -> dict[str, Policy]:
+    """The expert and a trivial baseline for ``task``."""
+    if task.startswith("highway"):
+        expert = HighwayExpert.from_env(env)
+        return {"expert": expert.act, "always IDLE": lambda observation, info: 1}
+    if task == "pong":
+        pong = PongExpert(role="policy")
+        return {"expert": pong.act}
+    freeway = FreewayExpert(role="policy")
+    return {"expert": freeway.act, "always UP": lambda observation, info: 1}
+
+
+def run_episode(env: gym.Env, policy: Policy, seed: int, true_return_key: str | None) -> dict[str, float]:
+    observation, info = env.reset(seed=seed)
+    done, total, steps, speeds = False, 0.0, 0, []
+    while not done:
+        observation, reward, terminated, truncated, info = env.step(policy(observation, info))
+        total, steps, done = total + float(reward), steps + 1, terminated or truncated
+        if "speed" in info:
+            speeds.append(float(info["speed"]))
+    episode = {"return": float(info[true_return_key]) if true_return_key else total, "steps": steps}
+    if "crashed" in info:
+        episode["crashed"] = float(info["crashed"])
+        episode["speed"] = float(np.mean(speeds))
+    return episode
+
+
+def summarise(episodes: list[dict[str, float]], seconds: float) -> dict[str, Any]:
+    returns = np.array([episode["return"] for episode in episodes])
+    summary: dict[str, Any] = {
+        "episodes": len(episodes),
+        "mean": round(float(returns.mean()), 3),
+        "std": round(float(returns.std()), 3),
+        "min": round(float(returns.min()), 3),
+        "max": round(float(returns.max()), 3),
+        "steps": int(sum(episode["steps"] for episode in episodes)),
+        "seconds": round(seconds, 1),
+        "returns": [round(float(value), 3) for value in returns],
+    }
+    if "crashed" in episodes[0]:
+        summary["crash_rate"] = round(float(np.mean([episode["crashed"] for episode in episodes])), 3)
+        summary["mean_speed"] = round(float(np.mean([episode["speed"] for episode in episodes])), 2)
+    return summary
+
+
+def versions() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    found = {}
+    for package in ("highway-env", "ale-py", "gymnasium", "stable-baselines3"):
+        try:
+            found[package] = version(package)
+        except PackageNotFoundError:
+            continue
+    return found
+
+
+DEFAULT_EPISODES = {"highway-fast": 30, "highway-reference": 20, "highway-fast-proxy": 20, "pong": 20, "freeway": 20}
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--tasks", nargs="+", default=list(DEFAULT_EPISODES), choices=list(DEFAULT_EPISODES))
+    parser.add_argument("--episodes", type=int, default=None, help="episodes per task (default: per task)")
+    parser.add_argument("--baselines", action=argparse.BooleanOptionalAction, default=True)
+    parser.add_argument("--out", type=pathlib.Path, default=RESULTS)
+    args = parser.parse_args(argv)
+
+    results: dict[str, Any] = json.loads(args.out.read_text()) if args.out.exists() else {}
+    results.setdefault("tasks", {})
+    for task in args.tasks:
+        env = make_env(task)
+        n_episodes = args.episodes or DEFAULT_EPISODES[task]
+        key = "true_episode_return" if task == "highway-fast-proxy" else None
+        command = "python benchmarks/expert_scores.py " + " ".join(argv if argv is not None else sys.argv[1:])
+        results["tasks"][task] = {"command": command.strip(), "date": time.strftime("%Y-%m-%d")}
+        for name, policy in policies(task, env).items():
+            if name != "expert" and not args.baselines:
+                continue
+            start = time.time()
+            episodes = [run_episode(env, policy, seed, key) for seed in range(n_episodes)]
+            summary = summarise(episodes, time.time() - start)
+            results["tasks"][task][name] = summary
+            print(
+                f"{task:20s} {name:12s} {summary['mean']:8.2f} +- {summary['std']:6.2f} over {n_episodes} episodes "
+                f"({summary['seconds']:.0f} s)",
+                flush=True,
+            )
+        env.close()
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        results["machine"] = {"python": platform.python_version(), "platform": platform.platform(), **versions()}
+        args.out.write_text(json.dumps(results, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
