@@ -328,10 +328,12 @@ def buffer_arrays(model: ICoPro) -> dict[str, np.ndarray]:
     return {name: getattr(model.labeled_buffer, name)[:size].copy() for name in (*LABELED_FIELDS, "env_position")}
 
 
-def test_replaying_a_recorded_run_gives_the_same_labeled_buffer(tmp_path):
+@pytest.mark.parametrize("answer_prob", [1.0, 0.7])
+def test_replaying_a_recorded_run_gives_the_same_labeled_buffer(tmp_path, answer_prob):
     path = tmp_path / "labels.sqlite"
-    # Some queries skipped, so that skipped answers are replayed too.
-    oracle = PartialLabeler(OracleLabeler(CartPoleExpert(), corrections_per_segment=2), answer_prob=0.7, seed=0)
+    oracle: Labeler = OracleLabeler(CartPoleExpert(), corrections_per_segment=2)
+    if answer_prob < 1:  # some queries skipped, so that skipped answers are replayed too
+        oracle = PartialLabeler(oracle, answer_prob=answer_prob, seed=0)
     original = icopro(oracle, LabelStore(path, run_id="original"))
     original.learn(800)
     replay_labeler = RecordedLabeler(LabelStore(path), run_id="original")
