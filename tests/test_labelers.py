@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections.abc import Sequence
 
@@ -140,6 +141,8 @@ def test_noisy_labeler_edges():
     # The number of actions comes from the queries' action names when not given.
     named = NoisyLabeler(base, 1.0, seed=0).label(queries(30, action_names=["a", "b"]))
     assert {a for answer in named for a in answer.actions.values()} <= {0, 1}
+    counted = [dataclasses.replace(query, n_actions=3, action_names=["a", "b"]) for query in queries(60)]
+    assert {a for answer in NoisyLabeler(base, 1.0, seed=0).label(counted) for a in answer.actions.values()} == {0, 1, 2}
     with pytest.raises(ValueError, match="n_actions"):
         NoisyLabeler(base, 0.5).label(queries(1))
     with pytest.raises(ValueError, match="random_action_prob"):

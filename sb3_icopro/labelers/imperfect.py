@@ -60,7 +60,8 @@ class NoisyLabeler(LabelerWrapper):
 
     :param base: the labeler whose answers are perturbed
     :param random_action_prob: probability that a corrective action is replaced, in [0, 1]
-    :param n_actions: size of the action space; ``None`` takes it from each query's ``action_names``
+    :param n_actions: size of the action space; ``None`` takes it from each query (``n_actions``, else the
+        number of ``action_names``)
     :param seed: seed of the noise
     """
 
@@ -84,6 +85,8 @@ class NoisyLabeler(LabelerWrapper):
     def _n_actions(self, query: Query) -> int:
         if self.n_actions is not None:
             return self.n_actions
+        if query.n_actions is not None:
+            return query.n_actions
         if query.action_names is None:
             raise ValueError("NoisyLabeler needs the number of actions: pass n_actions=..., the environment names no actions")
         return len(query.action_names)

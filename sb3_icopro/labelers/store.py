@@ -363,7 +363,8 @@ class LabelStore:
                 connection.execute("DELETE FROM pending_writes WHERE id=?", (pending,))
                 connection.execute("COMMIT")
             except BaseException:
-                connection.execute("ROLLBACK")
+                if connection.in_transaction:  # a failed COMMIT may have rolled back already
+                    connection.execute("ROLLBACK")
                 connection.execute("DELETE FROM pending_writes WHERE id=?", (pending,))
                 raise
         except sqlite3.DatabaseError as error:
