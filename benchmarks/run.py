@@ -86,24 +86,31 @@ class EpsilonExpert:
     def act(self, obs: Any, info: dict[str, Any]) -> int:
         if self.rng.random() < self.epsilon:
             return int(self.rng.integers(self.n_actions))
-        return int(self.expert.act(obs, info))
+        return int(self.expert.act(obs[0], info))
 
 
-def evaluate(act: Any, env: Any, n_episodes: int, seed: int) -> tuple[float, float, float]:
-    """Mean and std of the true return, and mean proxy return, of ``act(obs, info)`` over ``n_episodes``."""
+def evaluate(act: Any, venv: Any, n_episodes: int) -> tuple[float, float, float]:
+    """Mean and std of the true return, and mean proxy return, of ``act(obs, info)`` over ``n_episodes``.
+
+    ``venv`` holds one env; ``obs`` is its batched observation and ``info`` the info of the step that led to it
+    (the reset's info at an episode start).
+    """
     from sb3_icopro.envs import TRUE_REWARD_KEY
 
     true_returns, proxy_returns = [], []
-    for episode in range(n_episodes):
-        obs, info = env.reset(seed=seed + episode)
-        done, true_return, proxy_return = False, 0.0, 0.0
-        while not done:
-            obs, reward, terminated, truncated, info = env.step(act(obs, info))
-            true_return += float(info[TRUE_REWARD_KEY])
-            proxy_return += float(reward)
-            done = terminated or truncated
-        true_returns.append(true_return)
-        proxy_returns.append(proxy_return)
+    obs = venv.reset()
+    reset_infos = venv.unwrapped.reset_infos  # VecFrameStack does not pass them on
+    info = reset_infos[0]
+    true_return = proxy_return = 0.0
+    while len(true_returns) < n_episodes:
+        obs, rewards, dones, infos = venv.step(np.array([act(obs, info)]))
+        true_return += float(infos[0][TRUE_REWARD_KEY])
+        proxy_return += float(rewards[0])
+        info = reset_infos[0] if dones[0] else infos[0]
+        if dones[0]:
+            true_returns.append(true_return)
+            proxy_returns.append(proxy_return)
+            true_return = proxy_return = 0.0
     return float(np.mean(true_returns)), float(np.std(true_returns)), float(np.mean(proxy_returns))
 
 
@@ -114,14 +121,13 @@ def run_one(spec: RunSpec) -> list[dict[str, Any]]:
     th.set_num_threads(1)  # parallel runs share the cores
     task = TASKS[spec.task]
     commit = commit_hash()
-    expert = task.make_expert()
-    eval_env = task.make_env(spec.seed + 10_000)
+    eval_env = task.make_env(spec.seed + 10_000, False)
     n_episodes, total, every = task.eval_episodes[spec.mode], task.timesteps[spec.mode], task.eval_every[spec.mode]
     rows: list[dict[str, Any]] = []
     start = time.time()
 
     def row(env_steps: int, labels: int, corrections: int, act: Any) -> None:
-        true_return, true_std, proxy_return = evaluate(act, eval_env, n_episodes, seed=spec.seed * 1000 + 50_000)
+        true_return, true_std, proxy_return = evaluate(act, eval_env, n_episodes)
         peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
         rows.append(
             dict(
@@ -144,7 +150,7 @@ def run_one(spec: RunSpec) -> list[dict[str, Any]]:
 
     if spec.algo == LABELER_AS_POLICY:
         epsilon = 0.3 if spec.labeler == "noisy" else 0.0
-        policy = EpsilonExpert(expert, int(eval_env.action_space.n), epsilon, spec.seed)
+        policy = EpsilonExpert(task.make_expert("policy"), int(eval_env.action_space.n), epsilon, spec.seed)
         for env_steps in range(every, total + 1, every):
             row(env_steps, 0, 0, policy.act)
         return rows
@@ -152,12 +158,12 @@ def run_one(spec: RunSpec) -> list[dict[str, Any]]:
     algo = ALGOS[spec.algo]
     kwargs = algo_kwargs(task, algo)
     if algo.uses_labels:
-        labeler = make_labeler(spec.labeler, expert, int(eval_env.action_space.n), seed=spec.seed)
+        labeler = make_labeler(spec.labeler, task.make_expert("labeler"), int(eval_env.action_space.n), seed=spec.seed)
         kwargs.update(labeler=labeler, max_labels=spec.budget)
-    model = algo.cls(task.policy, task.make_env(spec.seed), seed=spec.seed, **kwargs)
+    model = algo.cls(task.policy, task.make_env(spec.seed, True), seed=spec.seed, **kwargs)
 
     def greedy(obs: Any, info: dict[str, Any]) -> int:
-        return int(model.predict(obs, deterministic=True)[0])
+        return int(model.predict(obs, deterministic=True)[0][0])
 
     def evaluate_model() -> None:
         labels = getattr(model, "n_queried_labels", 0)

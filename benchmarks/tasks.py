@@ -12,6 +12,8 @@ from typing import Any
 
 import gymnasium as gym
 from stable_baselines3 import DQN
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from sb3_icopro import PVP, RLIF, DQfD, ICoPro
 from sb3_icopro.experts import CartPoleExpert, ScriptedExpert
@@ -25,8 +27,10 @@ class Task:
     """One benchmark task.
 
     :param name: short name used in results
-    :param make_env: seed -> a training env whose reward is the proxy and whose ``info`` carries the true reward
-    :param make_expert: the scripted expert the labelers are built from
+    :param make_env: (seed, training) -> a one-env VecEnv whose reward is the proxy and whose ``info`` carries the
+        true reward (``training=False``: the evaluation variant, e.g. Atari episodes are whole games)
+    :param make_expert: role -> the scripted expert the labelers are built from (``"labeler"`` judges queried
+        steps, ``"policy"`` plays)
     :param policy: SB3 policy name
     :param hyperparams: keyword arguments shared by every algorithm on this task
     :param timesteps: env steps of one run, per mode
@@ -36,8 +40,8 @@ class Task:
     """
 
     name: str
-    make_env: Callable[[int], gym.Env]
-    make_expert: Callable[[], ScriptedExpert]
+    make_env: Callable[[int, bool], VecEnv]
+    make_expert: Callable[[str], ScriptedExpert]
     policy: str
     hyperparams: dict[str, Any]
     timesteps: dict[str, int]
@@ -47,41 +51,52 @@ class Task:
     dqn_hyperparams: dict[str, Any] = field(default_factory=dict)
 
 
-def _cartpole_env(seed: int) -> gym.Env:
+def _vectorised(env: gym.Env, seed: int) -> VecEnv:
+    venv = DummyVecEnv([lambda: Monitor(env)])
+    venv.seed(seed)
+    return venv
+
+
+def _cartpole_env(seed: int, training: bool) -> VecEnv:
     from sb3_icopro.envs.cartpole import make_cartpole_zero_proxy
 
-    return make_cartpole_zero_proxy()
+    return _vectorised(make_cartpole_zero_proxy(), seed)
 
 
-def _highway_env(seed: int) -> gym.Env:
+def _cartpole_expert(role: str) -> ScriptedExpert:
+    return CartPoleExpert()
+
+
+def _highway_env(seed: int, training: bool) -> VecEnv:
     from sb3_icopro.envs.highway import make_highway_env
 
-    return make_highway_env(fast=True, proxy="lane_change_proxy")
+    return _vectorised(make_highway_env(proxy="lane_change", fast=True), seed)
 
 
-def _highway_expert() -> ScriptedExpert:
-    from sb3_icopro.experts.highway import HighwayRuleDriver
+def _highway_expert(role: str) -> ScriptedExpert:
+    from sb3_icopro.envs.highway import labeler_config
+    from sb3_icopro.experts.highway import HighwayExpert
 
-    return HighwayRuleDriver()
-
-
-def _pong_env(seed: int) -> gym.Env:
-    from sb3_icopro.envs.atari import make_atari_env
-
-    return make_atari_env("PongNoFrameskip-v4", ram_in_info=True, frame_stack=4)
+    return HighwayExpert.from_config(labeler_config(fast=True))
 
 
-def _pong_expert() -> ScriptedExpert:
-    from sb3_icopro.experts.pong import PongRamExpert
+def _pong_env(seed: int, training: bool) -> VecEnv:
+    from sb3_icopro.envs.atari import make_atari_vec_env
 
-    return PongRamExpert()
+    return make_atari_vec_env("PongNoFrameskip-v4", seed=seed, training=training, ram_in_info=True)
+
+
+def _pong_expert(role: str) -> ScriptedExpert:
+    from sb3_icopro.experts.pong import PongExpert
+
+    return PongExpert(role=role)  # type: ignore[arg-type]
 
 
 TASKS: dict[str, Task] = {
     "cartpole-zero": Task(
         name="cartpole-zero",
         make_env=_cartpole_env,
-        make_expert=CartPoleExpert,
+        make_expert=_cartpole_expert,
         policy="MlpPolicy",
         hyperparams=dict(
             steps_per_iteration=500,
@@ -110,10 +125,10 @@ TASKS: dict[str, Task] = {
             buffer_size=50_000,
             finetune_max_epochs=500,
         ),
-        timesteps={"smoke": 500, "quick": 3000, "full": 6000},
+        timesteps={"smoke": 500, "quick": 2000, "full": 4000},
         eval_every={"smoke": 500, "quick": 1000, "full": 1000},
         eval_episodes={"smoke": 1, "quick": 5, "full": 10},
-        cost="highway-fast-v0 (~40 env steps/s here): ~3-5 min per 6k-step run with evaluation",
+        cost="highway-fast-v0 (~40-60 env steps/s here): ~2-4 min per 4k-step run with evaluation",
     ),
     "pong": Task(
         name="pong",
