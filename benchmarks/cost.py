@@ -1,8 +1,9 @@
 """What ICoPro costs next to SB3's DQN: same env, same collection, same number of propagation gradient steps.
 
-    python benchmarks/cost.py --task cartpole --out benchmarks/results/cost_cartpole.json
+    python benchmarks/cost.py --task cartpole-zero --out benchmarks/results/cost_cartpole-zero.json
     python benchmarks/cost.py --task pong --iterations 3 --out benchmarks/results/cost_pong.json
 
+The task's own ICoPro settings are used (benchmarks/tasks.py), with a fixed number of propagation gradient steps.
 Both are measured by this one command, one after the other, each in a fresh process (so each peak memory is its
 own). DQN is
 configured to collect the same iterations (``train_freq = steps_per_iteration``) and make the same gradient steps
@@ -29,6 +30,8 @@ from stable_baselines3 import DQN
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
+from tasks import TASKS
+
 from sb3_icopro import ICoPro, OracleLabeler
 
 PHASES = ("query_labels", "finetune_phase", "sync_target_network", "propagation_phase")
@@ -50,66 +53,41 @@ def timed(model: Any, names: tuple[str, ...], seconds: dict[str, float]) -> None
         setattr(model, name, wrapper)
 
 
-def task_setup(task: str) -> tuple[Any, Any, str, dict[str, Any]]:
-    if task == "cartpole":
-        from sb3_icopro.envs.cartpole import make_cartpole_zero_proxy
-        from sb3_icopro.experts import CartPoleExpert
-
-        return make_cartpole_zero_proxy, CartPoleExpert(), "MlpPolicy", dict(steps_per_iteration=1000, segment_length=10)
-    if task == "pong":
-        from sb3_icopro.experts.pong import PongRamExpert
-
-        from sb3_icopro.envs.atari import make_atari_env
-
-        def make() -> Any:
-            return make_atari_env("PongNoFrameskip-v4", ram_in_info=True, frame_stack=4)
-
-        return make, PongRamExpert(), "CnnPolicy", dict(steps_per_iteration=2000, segment_length=25, buffer_size=20_000)
-    raise ValueError(f"Unknown task {task!r}")
-
-
-def measure(algo: str, task: str, iterations: int, gradient_steps: int, seed: int) -> dict[str, Any]:
-    make_env, expert, policy, params = task_setup(task)
+def measure(algo: str, task_name: str, iterations: int, gradient_steps: int, seed: int) -> dict[str, Any]:
+    task = TASKS[task_name]
+    params = task.hyperparams
     steps = params["steps_per_iteration"]
-    common = dict(learning_rate=1e-4, batch_size=128, gamma=0.99, seed=seed, buffer_size=params.get("buffer_size", 50_000))
+    common = dict(learning_rate=1e-4, batch_size=128, gamma=0.99, seed=seed, buffer_size=params["buffer_size"])
+    seconds: dict[str, float] = defaultdict(float)
     if algo == "icopro":
-        model: Any = ICoPro(
-            policy,
-            make_env(),
-            labeler=OracleLabeler(expert),
-            steps_per_iteration=steps,
-            segment_length=params["segment_length"],
-            queries_per_iteration=10,
-            gradient_steps=gradient_steps,
-            n_steps=20,
-            finetune_max_epochs=50,
-            **common,
-        )
-        seconds: dict[str, float] = defaultdict(float)
+        kwargs = {**params, "gradient_steps": gradient_steps, **common}
+        labeler = OracleLabeler(task.make_expert("labeler"))
+        model: Any = ICoPro(task.policy, task.make_env(seed, True), labeler=labeler, **kwargs)
         timed(model, PHASES, seconds)
     else:
         model = DQN(
-            policy,
-            make_env(),
+            task.policy,
+            task.make_env(seed, True),
             train_freq=(steps, "step"),
             gradient_steps=gradient_steps,
             learning_starts=0,
             target_update_interval=steps,
+            n_steps=params["n_steps"],
             exploration_initial_eps=0.001,
             exploration_final_eps=0.001,
             **common,
         )
-        seconds = defaultdict(float)
         timed(model, ("train",), seconds)
     start = time.perf_counter()
     model.learn(iterations * steps)
     total = time.perf_counter() - start
     training = sum(seconds.values())
-    result = {
+    return {
         "algo": algo,
         "env_steps": model.num_timesteps,
         "gradient_steps": model._n_updates,
         "finetune_gradient_steps": getattr(model, "n_finetune_updates", 0),
+        "labels": len(model.labeled_buffer) if hasattr(model, "labeled_buffer") else 0,
         "total_seconds": round(total, 2),
         "collection_seconds": round(total - training, 2),
         "phase_seconds": {name: round(value, 2) for name, value in seconds.items()},
@@ -117,12 +95,11 @@ def measure(algo: str, task: str, iterations: int, gradient_steps: int, seed: in
         "seconds_per_gradient_step": seconds.get("propagation_phase", seconds.get("train", 0.0)) / max(model._n_updates, 1),
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
     }
-    return result
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--task", choices=["cartpole", "pong"], default="cartpole")
+    parser.add_argument("--task", choices=list(TASKS), default="cartpole-zero")
     parser.add_argument("--iterations", type=int, default=5)
     parser.add_argument("--gradient-steps", type=int, default=200, help="propagation gradient steps per iteration")
     parser.add_argument("--seed", type=int, default=0)
