@@ -146,10 +146,10 @@ TASKS: dict[str, Task] = {
             finetune_max_epochs=200,
             gradient_steps=100,
         ),
-        timesteps={"smoke": 2000, "quick": 10_000, "full": 30_000},
-        eval_every={"smoke": 2000, "quick": 5000, "full": 10_000},
+        timesteps={"smoke": 2000, "quick": 6000, "full": 30_000},
+        eval_every={"smoke": 2000, "quick": 2000, "full": 5000},
         eval_episodes={"smoke": 1, "quick": 2, "full": 3},
-        cost="PongNoFrameskip-v4, Nature CNN on CPU: ~15-25 min per 30k-step run",
+        cost="PongNoFrameskip-v4, Nature CNN on CPU: ~2 min per 2000-step iteration of ICoPro; DQN ~0.3 s per update",
     ),
 }
 
