@@ -45,26 +45,47 @@ def curves(frame: pd.DataFrame, x: str) -> pd.DataFrame:
 
 
 def plot(frame: pd.DataFrame, out: pathlib.Path) -> list[pathlib.Path]:
+    """One PNG per task: colour by algorithm, solid for the expert labeler, dotted for the noisy one."""
     out.mkdir(parents=True, exist_ok=True)
+    algos = sorted(frame["algo"].unique())
+    colours = {algo: plt.get_cmap("tab10")(index % 10) for index, algo in enumerate(algos)}
+    styles = {
+        labeler: style for labeler, style in zip(sorted(frame["labeler"].unique()), ["-", ":", "--", "-."], strict=False)
+    }
     written = []
     for task, task_frame in frame.groupby("task"):
-        figure, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+        figure, axes = plt.subplots(1, 2, figsize=(13, 4.8))
         for axis, x, label in zip(axes, ["env_steps", "labels_used"], ["env steps", "labels used"], strict=True):
-            summary = curves(task_frame, x)
-            for variant, rows in summary.groupby("variant"):
-                rows = rows.sort_values("x")
-                if variant.startswith("labeler"):  # not trained: its score is a level to reach
-                    axis.axhline(rows["true_return"].mean(), linestyle="--", color="black", alpha=0.6, label=variant)
+            for (algo, labeler), rows in task_frame.groupby(["algo", "labeler"]):
+                summary = curves(rows, x).sort_values("x")
+                name = algo if algo == "dqn" else f"{algo} ({labeler})"
+                if algo == "labeler":  # not trained: its score is a level to reach
+                    axis.axhline(summary["true_return"].mean(), linestyle=styles[labeler], color="black", label=name)
                     continue
-                axis.plot(rows["x"], rows["true_return"], marker="o", markersize=3, label=variant)
-                axis.fill_between(rows["x"], rows["true_return"] - rows["ci"], rows["true_return"] + rows["ci"], alpha=0.15)
+                axis.plot(
+                    summary["x"],
+                    summary["true_return"],
+                    styles[labeler],
+                    color=colours[algo],
+                    marker="o",
+                    markersize=3,
+                    label=name,
+                )
+                axis.fill_between(
+                    summary["x"],
+                    summary["true_return"] - summary["ci"],
+                    summary["true_return"] + summary["ci"],
+                    color=colours[algo],
+                    alpha=0.08,
+                )
             axis.set_xlabel(label)
             axis.set_ylabel("true return")
             axis.grid(alpha=0.3)
         seeds = task_frame["seed"].nunique()
-        figure.suptitle(f"{task}: true return (mean over {seeds} seeds, 95% CI)")
-        axes[1].legend(fontsize=7, loc="best")
-        figure.tight_layout()
+        figure.suptitle(f"{task}: true return of the greedy policy (mean over {seeds} seeds, 95% CI)")
+        handles, labels = axes[0].get_legend_handles_labels()
+        figure.legend(handles, labels, fontsize=7, loc="center right")
+        figure.tight_layout(rect=(0, 0, 0.84, 1))
         path = out / f"benchmark_{task}.png"
         figure.savefig(path, dpi=110)
         plt.close(figure)
