@@ -129,3 +129,33 @@ def test_which_algorithms_use_the_proxy_reward(algo, uses_reward):
         model.learn(400)
         parameters.append(th.nn.utils.parameters_to_vector(model.q_net.parameters()).detach())
     assert th.equal(parameters[0], parameters[1]) is not uses_reward
+
+
+def test_dqfd_loss_by_hand():
+    """DQfD's step: Huber TD (1-step and n-step, proxy reward) + 1.0 x the margin loss on sampled labels."""
+    model = small(DQfD)
+    model.learn(200)
+    batch = labeled_batch(model)
+    np.random.seed(3)
+    with th.no_grad():
+        terms = model.propagation_loss(batch)
+    np.random.seed(3)  # the label term draws the same labels again
+    indices = np.random.randint(0, len(model.labeled_buffer), size=model.batch_size)
+    observations, labels = model.labeled_buffer.get(indices)
+    with th.no_grad():
+        q = model.q_net(observations).numpy()
+        samples = batch.samples
+        q_taken = model.q_net(samples.observations).gather(1, samples.actions.long())
+        expected_td = {}
+        for name, sample in [("td_loss", samples), ("td_n_step_loss", batch.n_step_samples(model))]:
+            discount = 0.99 if sample.discounts is None else sample.discounts
+            next_q = model.q_net_target(sample.next_observations).max(dim=1, keepdim=True).values
+            expected_td[name] = F.smooth_l1_loss(q_taken, sample.rewards + (1 - sample.dones) * discount * next_q)
+    labels = labels.numpy()
+    rows = np.arange(len(q))
+    with_margin = q + model.margin * (np.arange(q.shape[1])[None] != labels[:, None])
+    expected_margin = np.mean(with_margin.max(axis=1) - q[rows, labels])
+    assert set(terms) == {"td_loss", "td_n_step_loss", "label_margin_loss"}
+    for name, value in expected_td.items():
+        assert th.isclose(terms[name], value)
+    assert np.isclose(terms["label_margin_loss"].item(), expected_margin, rtol=1e-5)
