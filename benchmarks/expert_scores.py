@@ -23,26 +23,11 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from sb3_icopro.envs.highway import REFERENCE_CONFIG
 from sb3_icopro.experts import FreewayExpert, HighwayExpert, PongExpert
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results" / "expert_scores.json"
 
-# highway-v0 as the ICoPro reference code configures it.
-HIGHWAY_REFERENCE = {
-    "observation": {
-        "type": "Kinematics",
-        "vehicles_count": 5,
-        "features": ["presence", "x", "y", "vx", "vy", "cos_h", "sin_h"],
-        "absolute": False,
-    },
-    "action": {"type": "DiscreteMetaAction", "target_speeds": np.linspace(19, 30, 12).tolist()},
-    "lanes_count": 5,
-    "vehicles_count": 40,
-    "duration": 50,
-    "policy_frequency": 1,
-    "simulation_frequency": 5,
-    "vehicles_density": 1,
-}
 
 Policy = Callable[[Any, dict[str, Any]], int]
 
@@ -54,7 +39,7 @@ def make_env(task: str) -> gym.Env:
         if task == "highway-fast":
             return gym.make("highway-fast-v0")
         if task == "highway-reference":
-            return gym.make("highway-v0", config=HIGHWAY_REFERENCE)
+            return gym.make("highway-v0", config=REFERENCE_CONFIG)
         import sb3_icopro.envs  # noqa: F401  (registers sb3_icopro/...)
 
         return gym.make("sb3_icopro/HighwayFastProxy-v0")

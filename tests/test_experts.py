@@ -10,6 +10,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack
 
 from sb3_icopro import ICoPro
 from sb3_icopro.envs.atari_ram import ACTION_HISTORY_KEY, RAM_HISTORY_KEY, RAM_KEY, AtariRamInfoWrapper
+from sb3_icopro.envs.highway import REFERENCE_CONFIG
 from sb3_icopro.experts import FreewayExpert, HighwayExpert, KinematicsLayout, PongExpert
 from sb3_icopro.experts.highway import FASTER, LANE_LEFT, LANE_RIGHT, SLOWER
 from sb3_icopro.labelers import Correction, LabelerWrapper, OracleLabeler, Query
@@ -18,24 +19,9 @@ highway_env = pytest.importorskip("highway_env")
 ale_py = pytest.importorskip("ale_py")
 gym.register_envs(ale_py)
 
-REFERENCE_HIGHWAY = {
-    "observation": {
-        "type": "Kinematics",
-        "vehicles_count": 5,
-        "features": ["presence", "x", "y", "vx", "vy", "cos_h", "sin_h"],
-        "absolute": False,
-    },
-    "action": {"type": "DiscreteMetaAction", "target_speeds": np.linspace(19, 30, 12).tolist()},
-    "lanes_count": 5,
-    "vehicles_count": 40,
-    "duration": 50,
-    "policy_frequency": 1,
-    "simulation_frequency": 5,
-}
-
 
 # ------------------------------------------------------------------------------------------------------ highway
-@pytest.mark.parametrize(("env_id", "config"), [("highway-fast-v0", None), ("highway-v0", REFERENCE_HIGHWAY)])
+@pytest.mark.parametrize(("env_id", "config"), [("highway-fast-v0", None), ("highway-v0", REFERENCE_CONFIG)])
 def test_highway_observation_is_decoded_in_metres(env_id, config):
     env = gym.make(env_id, config=config) if config else gym.make(env_id)
     expert = HighwayExpert.from_env(env)
