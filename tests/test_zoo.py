@@ -271,3 +271,20 @@ def test_dqn_config_entry_instantiates_and_steps(algo, key, tmp_path):
         obs, _, _, infos = env.step(model.predict(obs)[0])
         assert TRUE_REWARD_KEY in infos[0]
     env.close()
+
+
+def test_training_closes_the_labeler(tmp_path):
+    """A labeler holding resources (the web labeler's server) is closed when rl-zoo3's training ends."""
+
+    class ClosingLabeler(OracleLabeler):
+        closed = 0
+
+        def close(self) -> None:
+            ClosingLabeler.closed += 1
+
+    manager = _manager(tmp_path, CARTPOLE, config=str(CONFIG_DIR / "icopro.yml"), steps_per_iteration=200)
+    model, _ = manager.setup_experiment()
+    model.labeler = ClosingLabeler(CartPoleExpert())
+    manager.n_timesteps, manager.log_interval = 400, -1  # the command line's defaults for these
+    manager.learn(model)
+    assert ClosingLabeler.closed == 1 and model.iteration == 2

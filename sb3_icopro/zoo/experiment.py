@@ -24,6 +24,7 @@ import rl_zoo3.utils
 from rl_zoo3.exp_manager import ExperimentManager
 from rl_zoo3.hyperparams_opt import HYPERPARAMS_SAMPLER
 from rl_zoo3.utils import get_wrapper_class
+from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
@@ -113,6 +114,15 @@ class ICoProExperimentManager(ExperimentManager):
             return super().create_envs(n_envs, eval_env=eval_env, no_log=no_log)
         with replaced(self, "env_wrapper", self.eval_env_wrapper):
             return super().create_envs(n_envs, eval_env=eval_env, no_log=no_log)
+
+    def learn(self, model: BaseAlgorithm) -> None:
+        """rl-zoo3's training; then the labeler is closed if it holds resources (the web labeler's server)."""
+        try:
+            super().learn(model)
+        finally:
+            close = getattr(getattr(model, "labeler", None), "close", None)
+            if callable(close):
+                close()
 
     def create_callbacks(self) -> None:
         # rl-zoo3 builds its EvalCallback in this method: have it build ours.
