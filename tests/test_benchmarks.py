@@ -56,7 +56,17 @@ def test_interrupted_run_is_made_again(tmp_path):
 
 def test_cost_benchmark_reports_ratios(tmp_path):
     out = tmp_path / "cost.json"
-    run(str(BENCHMARKS / "cost.py"), "--task", "cartpole-zero", "--iterations", "1", "--gradient-steps", "20", "--out", str(out))
+    run(
+        str(BENCHMARKS / "cost.py"),
+        "--task",
+        "cartpole-zero",
+        "--iterations",
+        "1",
+        "--gradient-steps",
+        "20",
+        "--out",
+        str(out),
+    )
     report = json.loads(out.read_text())
     assert report["dqn"]["gradient_steps"] == report["icopro"]["gradient_steps"] == 20
     assert set(report["icopro"]["phase_seconds"]) == {
