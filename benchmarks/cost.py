@@ -105,7 +105,6 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=pathlib.Path, default=None)
     args = parser.parse_args(argv)
-    th.set_num_threads(max(th.get_num_threads(), 1))
     results = {}
     for algo in ("dqn", "icopro"):
         with ProcessPoolExecutor(max_workers=1, mp_context=get_context("spawn")) as pool:

@@ -205,7 +205,7 @@ def algo_kwargs(task: Task, algo: Algo) -> dict[str, Any]:
             target_update_interval=shared["steps_per_iteration"],
             train_freq=4,
             gradient_steps=1,
-            n_steps=shared.get("n_steps", 1) if shared.get("n_steps", 1) > 1 else 1,
+            n_steps=shared.get("n_steps", 1),
             exploration_fraction=0.2,
             **task.dqn_hyperparams,
         )
