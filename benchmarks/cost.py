@@ -53,11 +53,15 @@ def timed(model: Any, names: tuple[str, ...], seconds: dict[str, float]) -> None
         setattr(model, name, wrapper)
 
 
-def measure(algo: str, task_name: str, iterations: int, gradient_steps: int, seed: int) -> dict[str, Any]:
+def measure(
+    algo: str, task_name: str, iterations: int, gradient_steps: int, seed: int, task_encoder: bool = True
+) -> dict[str, Any]:
     task = TASKS[task_name]
     params = task.hyperparams
     steps = params["steps_per_iteration"]
     common = dict(learning_rate=1e-4, batch_size=128, gamma=0.99, seed=seed, buffer_size=params["buffer_size"])
+    if task_encoder and task.policy_kwargs:
+        common["policy_kwargs"] = task.policy_kwargs
     seconds: dict[str, float] = defaultdict(float)
     if algo == "icopro":
         kwargs = {**params, "gradient_steps": gradient_steps, **common}
@@ -84,6 +88,7 @@ def measure(algo: str, task_name: str, iterations: int, gradient_steps: int, see
     training = sum(seconds.values())
     return {
         "algo": algo,
+        "features_extractor": type(model.q_net.features_extractor).__name__,
         "env_steps": model.num_timesteps,
         "gradient_steps": model._n_updates,
         "finetune_gradient_steps": getattr(model, "n_finetune_updates", 0),
@@ -103,12 +108,19 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--iterations", type=int, default=5)
     parser.add_argument("--gradient-steps", type=int, default=200, help="propagation gradient steps per iteration")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--sb3-encoder",
+        action="store_true",
+        help="use SB3's default features extractor (NatureCNN for images), not the task's",
+    )
     parser.add_argument("--out", type=pathlib.Path, default=None)
     args = parser.parse_args(argv)
     results = {}
     for algo in ("dqn", "icopro"):
         with ProcessPoolExecutor(max_workers=1, mp_context=get_context("spawn")) as pool:
-            results[algo] = pool.submit(measure, algo, args.task, args.iterations, args.gradient_steps, args.seed).result()
+            results[algo] = pool.submit(
+                measure, algo, args.task, args.iterations, args.gradient_steps, args.seed, not args.sb3_encoder
+            ).result()
     dqn, icopro = results["dqn"], results["icopro"]
     report = {
         "task": args.task,

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from multiprocessing import get_context
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
@@ -97,7 +98,8 @@ def evaluate(act: Any, venv: Any, n_episodes: int) -> tuple[float, float, float]
     """
     from sb3_icopro.envs import TRUE_REWARD_KEY
 
-    true_returns, proxy_returns = [], []
+    true_returns: list[float] = []
+    proxy_returns: list[float] = []
     obs = venv.reset()
     reset_infos = venv.unwrapped.reset_infos  # VecFrameStack does not pass them on
     info = reset_infos[0]
@@ -122,6 +124,8 @@ def run_one(spec: RunSpec) -> list[dict[str, Any]]:
     task = TASKS[spec.task]
     commit = commit_hash()
     eval_env = task.make_env(spec.seed + 10_000, False)
+    assert isinstance(eval_env.action_space, gym.spaces.Discrete), "benchmark tasks have discrete actions"
+    n_actions = int(eval_env.action_space.n)
     n_episodes, total, every = task.eval_episodes[spec.mode], task.timesteps[spec.mode], task.eval_every[spec.mode]
     rows: list[dict[str, Any]] = []
     start = time.time()
@@ -150,7 +154,7 @@ def run_one(spec: RunSpec) -> list[dict[str, Any]]:
 
     if spec.algo == LABELER_AS_POLICY:
         epsilon = 0.3 if spec.labeler == "noisy" else 0.0
-        policy = EpsilonExpert(task.make_expert("policy"), int(eval_env.action_space.n), epsilon, spec.seed)
+        policy = EpsilonExpert(task.make_expert("policy"), n_actions, epsilon, spec.seed)
         for env_steps in range(every, total + 1, every):
             row(env_steps, 0, 0, policy.act)
         return rows
@@ -158,7 +162,7 @@ def run_one(spec: RunSpec) -> list[dict[str, Any]]:
     algo = ALGOS[spec.algo]
     kwargs = algo_kwargs(task, algo)
     if algo.uses_labels:
-        labeler = make_labeler(spec.labeler, task.make_expert("labeler"), int(eval_env.action_space.n), seed=spec.seed)
+        labeler = make_labeler(spec.labeler, task.make_expert("labeler"), n_actions, seed=spec.seed)
         kwargs.update(labeler=labeler, max_labels=spec.budget)
     model = algo.cls(task.policy, task.make_env(spec.seed, True), seed=spec.seed, **kwargs)
 
@@ -283,7 +287,7 @@ def main(argv: list[str] | None = None) -> None:
     }[args.mode]
     tasks = args.tasks or defaults[0]
     labelers = args.labelers or defaults[1]
-    budgets = args.budgets or defaults[2]
+    budgets: list[int | None] = list(args.budgets or defaults[2])
     seeds = args.seeds if args.seeds is not None else defaults[3]
     out = args.out or pathlib.Path(__file__).parent / "results" / f"{args.mode}.csv"
 

@@ -16,6 +16,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from sb3_icopro import PVP, RLIF, DQfD, ICoPro
+from sb3_icopro.common.torch_layers import SmallAtariCNN
 from sb3_icopro.experts import CartPoleExpert, ScriptedExpert
 from sb3_icopro.labelers import Labeler, OracleLabeler
 
@@ -37,6 +38,8 @@ class Task:
     :param eval_every: env steps between evaluations, per mode
     :param eval_episodes: episodes per evaluation, per mode
     :param cost: what one run costs here, for the docs
+    :param dqn_hyperparams: keyword arguments for SB3's DQN only (on top of those ``algo_kwargs`` derives)
+    :param policy_kwargs: the policy's keyword arguments, for every algorithm (DQN included)
     """
 
     name: str
@@ -49,6 +52,7 @@ class Task:
     eval_episodes: dict[str, int]
     cost: str = ""
     dqn_hyperparams: dict[str, Any] = field(default_factory=dict)
+    policy_kwargs: dict[str, Any] = field(default_factory=dict)
 
 
 def _vectorised(env: gym.Env, seed: int) -> VecEnv:
@@ -149,7 +153,9 @@ TASKS: dict[str, Task] = {
         timesteps={"smoke": 2000, "quick": 6000, "full": 30_000},
         eval_every={"smoke": 2000, "quick": 2000, "full": 5000},
         eval_episodes={"smoke": 1, "quick": 2, "full": 3},
-        cost="PongNoFrameskip-v4, Nature CNN on CPU: ~2 min per 2000-step iteration of ICoPro; DQN ~0.3 s per update",
+        cost="PongNoFrameskip-v4, SmallAtariCNN on CPU, two runs sharing the cores: ~5 min per 30k-step run",
+        # The 2013 DQN network: about a third of NatureCNN's time per gradient step on this CPU.
+        policy_kwargs=dict(features_extractor_class=SmallAtariCNN),
     ),
 }
 
@@ -207,9 +213,10 @@ def algo_kwargs(task: Task, algo: Algo) -> dict[str, Any]:
             gradient_steps=1,
             n_steps=shared.get("n_steps", 1),
             exploration_fraction=0.2,
+            policy_kwargs=task.policy_kwargs or None,
             **task.dqn_hyperparams,
         )
-    kwargs = {**task.hyperparams, **algo.kwargs}
+    kwargs = {**task.hyperparams, **algo.kwargs, "policy_kwargs": task.policy_kwargs or None}
     if not issubclass(algo.cls, ICoPro):
         kwargs = {key: value for key, value in kwargs.items() if key not in ICOPRO_ONLY}
     return kwargs
