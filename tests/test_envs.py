@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
-
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -230,13 +228,11 @@ def test_atari_factory_spaces_and_raw_score():
 def test_atari_ram_in_info():
     from sb3_icopro.envs.atari import make_atari_env
 
-    if importlib.util.find_spec("sb3_icopro.envs.atari_ram") is None:
-        with pytest.raises(NotImplementedError, match="atari_ram"):
-            make_atari_env("PongNoFrameskip-v4", ram_in_info=True)
-    else:
-        env = make_atari_env("PongNoFrameskip-v4", ram_in_info=True)
-        env.reset(seed=0)
-        assert env.step(0)[0].shape == (84, 84, 1)
+    env = make_atari_env("PongNoFrameskip-v4", ram_in_info=True)
+    env.reset(seed=0)
+    obs, _, _, _, info = env.step(0)
+    assert obs.shape == (84, 84, 1)
+    assert info["ram"].shape == (128,) and info["ram"].dtype == np.uint8
 
 
 @pytest.mark.parametrize("fast", [True, False])

@@ -38,13 +38,6 @@ class PlaceholderLabeler(Labeler):
 
 
 PLACEHOLDER_LABELER = {"class": "test_zoo.PlaceholderLabeler"}
-# Modules other work is adding; a config entry that names one is skipped until it exists.
-PENDING_MODULES = {
-    "sb3_icopro.envs.atari_ram",
-    "sb3_icopro.experts.highway",
-    "sb3_icopro.experts.pong",
-    "sb3_icopro.experts.freeway",
-}
 
 
 # ---------------------------------------------------------------------------------------------------------- specs
@@ -205,11 +198,6 @@ def test_config_buffers_hold_a_whole_run(algo, key):
     assert entry["labeled_buffer_size"] >= iterations * entry["queries_per_iteration"] * entry["segment_length"]
 
 
-def _pending_module(error: Exception) -> str | None:
-    name = getattr(error, "name", None) or next((name for name in PENDING_MODULES if name in str(error)), None)
-    return name if name in PENDING_MODULES else None
-
-
 @pytest.mark.parametrize(("algo", "key"), CORRECTIVE_ENTRIES)
 def test_config_entry_instantiates_and_steps(algo, key, tmp_path):
     env_id = ATARI_FALLBACK_ID if key == "atari" else key
@@ -220,27 +208,12 @@ def test_config_entry_instantiates_and_steps(algo, key, tmp_path):
     entry = _load_entry(algo, key)
     if "labeler" not in entry:
         overrides["labeler"] = PLACEHOLDER_LABELER  # these entries take the labeler from the command line
-    pending_labeler = None
-    try:
-        manager = _manager(tmp_path / "run", env_id, algo=algo, config=config, **overrides)
-        model, _ = manager.setup_experiment()
-    except (ModuleNotFoundError, NotImplementedError) as error:
-        pending_labeler = _pending_module(error)
-        if pending_labeler is None or "labeler" not in entry:
-            raise
-        # The labeler is not written yet: check the rest of the entry without it.
-        overrides["labeler"] = PLACEHOLDER_LABELER
-        manager = _manager(tmp_path / "retry", env_id, algo=algo, config=config, **overrides)
-        try:
-            model, _ = manager.setup_experiment()
-        except (ModuleNotFoundError, NotImplementedError) as env_error:
-            if _pending_module(env_error) is None:
-                raise
-            pytest.skip(f"{key}: needs {pending_labeler} and {_pending_module(env_error)}, not written yet")
+    manager = _manager(tmp_path / "run", env_id, algo=algo, config=config, **overrides)
+    model, _ = manager.setup_experiment()
     assert isinstance(model, ALGOS[algo])
     for name in ("steps_per_iteration", "segment_length", "queries_per_iteration", "propagation_recent_iterations"):
         assert getattr(model, name) == entry[name]
-    if "labeler" in entry and pending_labeler is None:
+    if "labeler" in entry:
         assert isinstance(model.labeler, Labeler)
     env = model.get_env()
     obs = env.reset()
@@ -252,8 +225,6 @@ def test_config_entry_instantiates_and_steps(algo, key, tmp_path):
         assert env.env_is_wrapped(EpisodicLifeEnv)[0]
         assert not manager.create_envs(1, eval_env=True).env_is_wrapped(EpisodicLifeEnv)[0]
     env.close()
-    if pending_labeler is not None:
-        pytest.skip(f"{key}: all but the labeler checked; it needs {pending_labeler}, not written yet")
 
 
 @pytest.mark.parametrize(("algo", "key"), DQN_ENTRIES)

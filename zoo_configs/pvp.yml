@@ -92,8 +92,8 @@ atari: &atari
   buffer_size: 320000
   labeled_buffer_size: 200000  # 400 iterations x 20 queries x 25 steps, allocated lazily (about 5.6 GB if full)
 
-# Pong and Freeway have scripted labelers that read the emulator RAM (valid once sb3_icopro.envs.atari_ram and
-# sb3_icopro.experts.pong / .freeway land).
+# Pong and Freeway have scripted labelers that read the emulator RAM (sb3_icopro.envs.atari_ram,
+# sb3_icopro.experts.pong / .freeway).
 PongNoFrameskip-v4:
   <<: *atari
   env_wrapper:

@@ -12,7 +12,6 @@ same as one shark.
 
 from __future__ import annotations
 
-import importlib
 from typing import Any
 
 import gymnasium as gym
@@ -26,6 +25,7 @@ from stable_baselines3.common.atari_wrappers import (
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecEnv, VecFrameStack
 
+from sb3_icopro.envs.atari_ram import AtariRamInfoWrapper
 from sb3_icopro.envs.proxy import ProxyFn, ProxyRewardWrapper, sign_reward
 
 REFERENCE_GAMES = ("Pong", "Freeway", "Boxing", "Seaquest", "MsPacman", "BattleZone", "Frostbite", "Alien", "Hero")
@@ -77,20 +77,8 @@ class AtariProxyWrapper(gym.Wrapper):
             env = FireResetEnv(env)
         env = WarpFrame(env, width=screen_size, height=screen_size)
         if ram_in_info:
-            env = _ram_info_wrapper()(env)
+            env = AtariRamInfoWrapper(env)
         super().__init__(env)
-
-
-def _ram_info_wrapper() -> type[gym.Wrapper]:
-    try:
-        module = importlib.import_module("sb3_icopro.envs.atari_ram")
-    except ModuleNotFoundError as error:
-        if error.name != "sb3_icopro.envs.atari_ram":
-            raise
-        raise NotImplementedError(
-            "ram_in_info=True needs sb3_icopro.envs.atari_ram.AtariRamInfoWrapper, which is not in this install yet"
-        ) from error
-    return module.AtariRamInfoWrapper
 
 
 def make_atari_env(
