@@ -288,6 +288,7 @@ def main(argv: list[str] | None = None) -> None:
         "smoke": (["cartpole-zero"], ["expert"], [200], [0]),
         "quick": (["cartpole-zero"], ["expert", "noisy"], [300], [0, 1, 2]),
         "full": (["cartpole-zero", "highway-fast"], ["expert", "noisy"], [500], [0, 1, 2]),
+        "long": (["highway-fast"], ["expert"], [500], [0, 1, 2]),
     }[args.mode]
     tasks = args.tasks or defaults[0]
     labelers = args.labelers or defaults[1]

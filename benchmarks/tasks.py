@@ -20,7 +20,7 @@ from sb3_icopro.common.torch_layers import SmallAtariCNN
 from sb3_icopro.experts import CartPoleExpert, ScriptedExpert
 from sb3_icopro.labelers import Labeler, OracleLabeler
 
-MODES = ("smoke", "quick", "full")
+MODES = ("smoke", "quick", "full", "long")
 
 
 @dataclass(frozen=True)
@@ -110,9 +110,9 @@ TASKS: dict[str, Task] = {
             n_steps=5,
             buffer_size=20_000,
         ),
-        timesteps={"smoke": 1000, "quick": 5000, "full": 10_000},
-        eval_every={"smoke": 500, "quick": 1000, "full": 1000},
-        eval_episodes={"smoke": 2, "quick": 5, "full": 10},
+        timesteps={"smoke": 1000, "quick": 5000, "full": 10_000, "long": 20_000},
+        eval_every={"smoke": 500, "quick": 1000, "full": 1000, "long": 2000},
+        eval_episodes={"smoke": 2, "quick": 5, "full": 10, "long": 10},
         cost="CartPole-v1 with a proxy reward of 0: ~10 s per 5k-step run",
     ),
     "highway-fast": Task(
@@ -129,9 +129,9 @@ TASKS: dict[str, Task] = {
             buffer_size=50_000,
             finetune_max_epochs=500,
         ),
-        timesteps={"smoke": 500, "quick": 2000, "full": 4000},
-        eval_every={"smoke": 500, "quick": 1000, "full": 1000},
-        eval_episodes={"smoke": 1, "quick": 5, "full": 10},
+        timesteps={"smoke": 500, "quick": 2000, "full": 4000, "long": 12_000},
+        eval_every={"smoke": 500, "quick": 1000, "full": 1000, "long": 2000},
+        eval_episodes={"smoke": 1, "quick": 5, "full": 10, "long": 10},
         cost="highway-fast-v0 (~40-60 env steps/s here): ~2-4 min per 4k-step run with evaluation",
     ),
     "pong": Task(
@@ -150,9 +150,9 @@ TASKS: dict[str, Task] = {
             finetune_max_epochs=200,
             gradient_steps=100,
         ),
-        timesteps={"smoke": 2000, "quick": 6000, "full": 30_000},
-        eval_every={"smoke": 2000, "quick": 2000, "full": 5000},
-        eval_episodes={"smoke": 1, "quick": 2, "full": 3},
+        timesteps={"smoke": 2000, "quick": 6000, "full": 30_000, "long": 100_000},
+        eval_every={"smoke": 2000, "quick": 2000, "full": 5000, "long": 10_000},
+        eval_episodes={"smoke": 1, "quick": 2, "full": 3, "long": 3},
         cost="PongNoFrameskip-v4, SmallAtariCNN on CPU, two runs sharing the cores: ~5 min per 30k-step run",
         # The 2013 DQN network: about a third of NatureCNN's time per gradient step on this CPU.
         policy_kwargs=dict(features_extractor_class=SmallAtariCNN),
