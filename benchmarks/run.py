@@ -68,11 +68,16 @@ class RunSpec:
         return (self.task, self.algo, self.labeler, str(self.budget), str(self.seed))
 
 
+# What a run's results depend on: "-dirty" is added to the commit when any of these differs from it.
+CODE_PATHS = ("sb3_icopro", "benchmarks/*.py", "zoo_configs", "setup.cfg", "pyproject.toml")
+
+
 def commit_hash() -> str:
+    """The short commit of HEAD, with ``-dirty`` when the code the results depend on has uncommitted changes."""
     try:
         out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True)
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":!benchmarks/results"],
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", *CODE_PATHS],
             capture_output=True,
             text=True,
         )
