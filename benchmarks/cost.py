@@ -30,6 +30,7 @@ from stable_baselines3 import DQN
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
+from run import commit_hash
 from tasks import TASKS
 
 from sb3_icopro import ICoPro, OracleLabeler
@@ -124,6 +125,7 @@ def main(argv: list[str] | None = None) -> None:
     dqn, icopro = results["dqn"], results["icopro"]
     report = {
         "task": args.task,
+        "commit": commit_hash(),
         "machine": f"{platform.processor() or platform.machine()}, {th.get_num_threads()} torch threads",
         "iterations": args.iterations,
         "dqn": dqn,

@@ -2,6 +2,7 @@
 
     python benchmarks/plot.py benchmarks/results/full.csv --out docs/images      # one PNG per task and axis
     python benchmarks/plot.py benchmarks/results/full.csv --table                # markdown table on stdout
+    python benchmarks/plot.py benchmarks/results/long.csv --out docs/images --suffix _long
 
 Curves are the mean over seeds of the true return, with a 95% confidence band (t-interval over seeds), against
 env steps and against labels used.
@@ -44,7 +45,7 @@ def curves(frame: pd.DataFrame, x: str) -> pd.DataFrame:
     return summary
 
 
-def plot(frame: pd.DataFrame, out: pathlib.Path) -> list[pathlib.Path]:
+def plot(frame: pd.DataFrame, out: pathlib.Path, suffix: str = "") -> list[pathlib.Path]:
     """One PNG per task: colour by algorithm, solid for the expert labeler, dotted for the noisy one."""
     out.mkdir(parents=True, exist_ok=True)
     algos = sorted(frame["algo"].unique())
@@ -86,7 +87,7 @@ def plot(frame: pd.DataFrame, out: pathlib.Path) -> list[pathlib.Path]:
         handles, labels = axes[0].get_legend_handles_labels()
         figure.legend(handles, labels, fontsize=7, loc="center right")
         figure.tight_layout(rect=(0, 0, 0.84, 1))
-        path = out / f"benchmark_{task}.png"
+        path = out / f"benchmark_{task}{suffix}.png"
         figure.savefig(path, dpi=110)
         plt.close(figure)
         written.append(path)
@@ -121,10 +122,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("csv", type=pathlib.Path)
     parser.add_argument("--out", type=pathlib.Path, default=None, help="folder for the PNG figures")
     parser.add_argument("--table", action="store_true", help="print a markdown table")
+    parser.add_argument("--suffix", default="", help="added to the figure names: benchmark_<task><suffix>.png")
     args = parser.parse_args(argv)
     frame = load(args.csv)
     if args.out is not None:
-        for path in plot(frame, args.out):
+        for path in plot(frame, args.out, args.suffix):
             print(f"wrote {path}")
     if args.table:
         print(table(frame))

@@ -75,11 +75,13 @@ CODE_PATHS = ("sb3_icopro", "benchmarks/*.py", "zoo_configs", "setup.cfg", "pypr
 def commit_hash() -> str:
     """The short commit of HEAD, with ``-dirty`` when the code the results depend on has uncommitted changes."""
     try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True)
+        repo = pathlib.Path(__file__).resolve().parent.parent
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True, cwd=repo)
         dirty = subprocess.run(
             ["git", "status", "--porcelain", "--untracked-files=no", "--", *CODE_PATHS],
             capture_output=True,
             text=True,
+            cwd=repo,
         )
         return out.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
     except (OSError, subprocess.CalledProcessError):

@@ -154,7 +154,7 @@ TASKS: dict[str, Task] = {
         eval_every={"smoke": 2000, "quick": 2000, "full": 5000, "long": 10_000},
         eval_episodes={"smoke": 1, "quick": 2, "full": 3, "long": 3},
         cost="PongNoFrameskip-v4, SmallAtariCNN on CPU, two runs sharing the cores: ~5 min per 30k-step run",
-        # The 2013 DQN network: about a third of NatureCNN's time per gradient step on this CPU.
+        # The 2013 DQN network: half of NatureCNN's time per gradient step on this CPU (docs/results.md).
         policy_kwargs=dict(features_extractor_class=SmallAtariCNN),
     ),
 }

@@ -68,6 +68,7 @@ def test_cost_benchmark_reports_ratios(tmp_path):
         str(out),
     )
     report = json.loads(out.read_text())
+    assert report["commit"] and report["commit"] != "unknown"
     assert report["dqn"]["gradient_steps"] == report["icopro"]["gradient_steps"] == 20
     assert report["dqn"]["features_extractor"] == report["icopro"]["features_extractor"] == "FlattenExtractor"
     assert set(report["icopro"]["phase_seconds"]) == {
