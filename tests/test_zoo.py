@@ -17,6 +17,7 @@ from stable_baselines3.common.atari_wrappers import EpisodicLifeEnv
 import sb3_icopro.envs  # noqa: F401  (registers the ids)
 from sb3_icopro import ICoPro, LabelerCallback, OracleLabeler
 from sb3_icopro.callbacks import TrueRewardEvalCallback, TrueRewardLoggerCallback
+from sb3_icopro.common.torch_layers import SmallAtariCNN
 from sb3_icopro.envs import TRUE_REWARD_KEY
 from sb3_icopro.experts import CartPoleExpert
 from sb3_icopro.labelers import Labeler
@@ -69,6 +70,17 @@ def test_spec_errors_are_clear():
         build_from_spec({"class": "sb3_icopro.experts.CartPoleExpert", "kwarg": {}})
     with pytest.raises(ValueError, match="args must be a list"):
         build_from_spec({"class": "builtins.float", "args": "2"})
+    with pytest.raises(ValueError, match="call must be true or false"):
+        build_from_spec({"class": "builtins.float", "call": "no"})
+    with pytest.raises(ValueError, match="takes no args or kwargs"):
+        build_from_spec({"class": "builtins.float", "call": False, "args": ["2"]})
+
+
+def test_spec_with_call_false_is_the_class_itself():
+    assert build_from_spec({"class": "sb3_icopro.common.torch_layers.SmallAtariCNN", "call": False}) is SmallAtariCNN
+    assert build_from_spec({"class": "builtins.dict", "method": "fromkeys", "call": False}) == dict.fromkeys
+    point = collections.namedtuple("point", "x y")(1, 2)
+    assert build_from_spec({"a": point})["a"] is point  # named tuples are values, not lists to walk
 
 
 # ------------------------------------------------------------------------------------------------------- registry
@@ -148,6 +160,18 @@ def test_callback_specs_are_built_and_config_keeps_specs(tmp_path):
     text = (pathlib.Path(manager.params_path) / "config.yml").read_text()
     assert yaml.load(text, Loader=yaml.UnsafeLoader)["callback"] == callback  # the spec, as rl-zoo3 reads it back
     assert "!!python/object:" not in text  # no pickled object
+
+
+def test_policy_kwargs_can_name_a_features_extractor(tmp_path):
+    extractor = {"class": "sb3_icopro.common.torch_layers.SmallAtariCNN", "call": False}
+    policy_kwargs = {"features_extractor_class": extractor, "features_extractor_kwargs": {"features_dim": 32}}
+    sizes = dict(buffer_size=6000, labeled_buffer_size=100, queries_per_iteration=0)
+    manager = _manager(tmp_path, ATARI_FALLBACK_ID, policy_kwargs=policy_kwargs, **sizes)
+    model, _ = manager.setup_experiment()
+    assert isinstance(model.q_net.features_extractor, SmallAtariCNN) and model.q_net.features_extractor.features_dim == 32
+    text = (pathlib.Path(manager.params_path) / "config.yml").read_text()
+    assert "!!python/object:" not in text and "!!python/name:" not in text  # the spec, not the class
+    assert "sb3_icopro.common.torch_layers.SmallAtariCNN" in text
 
 
 def test_a_run_that_queries_needs_a_labeler(tmp_path):

@@ -31,7 +31,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_icopro.callbacks import TrueRewardEvalCallback, TrueRewardLoggerCallback
 from sb3_icopro.labelers import LabelerCallback
 from sb3_icopro.zoo.algos import ALGOS, register_algos
-from sb3_icopro.zoo.specs import build_from_spec, is_spec
+from sb3_icopro.zoo.specs import build_from_spec
 
 CONFIG_DIR = pathlib.Path(__file__).resolve().parents[2] / "zoo_configs"
 """The repository's ``zoo_configs/`` (present in a source checkout)."""
@@ -91,7 +91,8 @@ class ICoProExperimentManager(ExperimentManager):
         if hyperparams.get("callback") is not None:
             hyperparams["callback"] = build_callback_specs(hyperparams["callback"])
         model_kwargs, env_wrapper, callbacks, vec_env_wrapper = super()._preprocess_hyperparams(hyperparams)
-        model_kwargs = {key: build_from_spec(value) if is_spec(value) else value for key, value in model_kwargs.items()}
+        # Specs anywhere in a hyperparameter are built, e.g. policy_kwargs: {features_extractor_class: {class: ...}}.
+        model_kwargs = {key: build_from_spec(value) for key, value in model_kwargs.items()}
         self._check_labeler(model_kwargs, callbacks)
         self.eval_env_wrapper = get_wrapper_class({"env_wrapper": eval_wrapper}) if eval_wrapper is not None else None
         return model_kwargs, env_wrapper, callbacks, vec_env_wrapper

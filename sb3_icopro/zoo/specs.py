@@ -4,7 +4,9 @@ A spec is a mapping with a ``class`` key and at most these others:
 
 - ``kwargs``: keyword arguments, each itself a spec or a plain value;
 - ``args``: positional arguments, likewise;
-- ``method``: call this attribute of the class (e.g. ``load``, ``from_checkpoint``) instead of the class itself.
+- ``method``: call this attribute of the class (e.g. ``load``, ``from_checkpoint``) instead of the class itself;
+- ``call``: ``false`` to get the class (or its ``method``) itself, uncalled, e.g. a features extractor class
+  for ``policy_kwargs`` (it then takes no ``args`` or ``kwargs``).
 
 For example, a simulated labeler that corrects with a scripted CartPole controller, and one that corrects with a
 trained DQN::
@@ -19,6 +21,11 @@ trained DQN::
       class: sb3_icopro.labelers.OracleLabeler
       kwargs:
         model: {class: stable_baselines3.DQN, method: load, args: [oracles/pong_dqn.zip], kwargs: {device: cpu}}
+
+and a smaller CNN for the policy::
+
+    policy_kwargs:
+      features_extractor_class: {class: sb3_icopro.common.torch_layers.SmallAtariCNN, call: false}
 """
 
 from __future__ import annotations
@@ -27,7 +34,7 @@ import importlib
 from collections.abc import Mapping
 from typing import Any
 
-SPEC_KEYS = frozenset({"class", "kwargs", "args", "method"})
+SPEC_KEYS = frozenset({"class", "kwargs", "args", "method", "call"})
 
 
 def is_spec(value: Any) -> bool:
@@ -75,6 +82,13 @@ def build_from_spec(spec: Any) -> Any:
         target = import_object(spec["class"])
         if spec.get("method") is not None:
             target = getattr(target, spec["method"])
+        call = spec.get("call", True)
+        if not isinstance(call, bool):
+            raise ValueError(f"In the spec of {spec['class']!r}, call must be true or false, got {call!r}")
+        if not call:
+            if spec.get("args") or spec.get("kwargs"):
+                raise ValueError(f"The spec of {spec['class']!r} has call: false, so it takes no args or kwargs")
+            return target
         args = spec.get("args") or []
         kwargs = spec.get("kwargs") or {}
         if not isinstance(args, list | tuple) or not isinstance(kwargs, Mapping):
@@ -84,6 +98,6 @@ def build_from_spec(spec: Any) -> Any:
         )
     if isinstance(spec, Mapping):
         return {key: build_from_spec(value) for key, value in spec.items()}
-    if isinstance(spec, list | tuple):
+    if type(spec) in (list, tuple):  # not subclasses such as named tuples, which are returned as they are
         return type(spec)(build_from_spec(value) for value in spec)
     return spec
