@@ -28,8 +28,11 @@ class ScriptedExpert(ABC):
         infos: Sequence[Mapping[str, Any]] | None = None,
     ) -> tuple[np.ndarray, None]:
         """Batched :meth:`act`, with SB3's ``predict`` signature (``infos``, when given, one per row)."""
-        observation = np.asarray(observation)
-        rows = observation if observation.ndim > 1 else observation[None]
+        rows, single = self.split_rows(np.asarray(observation))
         infos = infos if infos is not None else [{}] * len(rows)
         actions = np.array([self.act(row, info) for row, info in zip(rows, infos, strict=True)], dtype=np.int64)
-        return (actions if observation.ndim > 1 else actions[0]), None
+        return (actions[0] if single else actions), None
+
+    def split_rows(self, observation: np.ndarray) -> tuple[np.ndarray, bool]:
+        """The observation as a batch of rows, and whether it was a single observation (then one action is returned)."""
+        return (observation, False) if observation.ndim > 1 else (observation[None], True)

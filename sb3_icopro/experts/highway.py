@@ -180,22 +180,10 @@ class HighwayExpert(ScriptedExpert):
         """A driver for ``env`` (a highway-env environment, wrapped or not)."""
         return cls.from_config(env.unwrapped.config, **kwargs)
 
-    def predict(
-        self,
-        observation: np.ndarray,
-        state: Any = None,
-        episode_start: Any = None,
-        deterministic: bool = True,
-        infos: Sequence[Mapping[str, Any]] | None = None,
-    ) -> tuple[np.ndarray, None]:
-        """Batched :meth:`act`; a single observation (``(vehicles, features)`` or flat) gives a single action."""
-        observation = np.asarray(observation)
+    def split_rows(self, observation: np.ndarray) -> tuple[np.ndarray, bool]:
+        """A single observation is ``(vehicles, features)`` or flat; a batch is any stack of them."""
         single = self.layout.vehicles_count * len(self.layout.features)
-        if observation.size == single:
-            return np.int64(self.act(observation, infos[0] if infos else {})), None  # type: ignore[return-value]
-        rows = observation.reshape(-1, single)
-        infos = infos if infos is not None else [{}] * len(rows)
-        return np.array([self.act(row, info) for row, info in zip(rows, infos, strict=True)], dtype=np.int64), None
+        return observation.reshape(-1, single), observation.size == single
 
     def __post_init__(self) -> None:
         self._speeds = np.asarray(sorted(self.target_speeds), dtype=np.float64)
