@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -10,18 +11,44 @@ def test_segments_split_at_episode_ends():
     positions = np.arange(10, 22) % 16  # wraps around the buffer end
     ends = np.zeros((12, 1), dtype=bool)
     ends[4, 0] = True  # the first episode ends at position 14: [13, 14] and the final [5] are too short
-    segments = cut_segments(positions, ends, 3)
+    # The first episode ends at position 14 (step 4); the iteration ends at position 5, mid-episode.
+    segments = cut_segments(positions, ends, 3, align="start")
     assert [s.positions.tolist() for s in segments] == [[10, 11, 12], [15, 0, 1], [2, 3, 4]]
+    # Cut back from the ends: the steps that end an episode (and the iteration) are queryable.
+    segments = cut_segments(positions, ends, 3, align="end")
+    assert [s.positions.tolist() for s in segments] == [[12, 13, 14], [0, 1, 2], [3, 4, 5]]
+
+
+def test_segments_end_alignment_covers_every_episode_end():
+    # highway-fast training episodes mostly crash after 11-13 steps: with 10-step segments cut from each episode's
+    # start, the crash step is queryable only in episodes whose length is a multiple of 10.
+    lengths = [12, 11, 13, 12, 30, 7]
+    ends = np.zeros((sum(lengths), 1), dtype=bool)
+    episode_ends = np.cumsum(lengths) - 1  # 11, 22, 35, 47, 77, 84
+    ends[episode_ends, 0] = True
+    positions = np.arange(len(ends))
+    queried = {
+        align: {int(p) for s in cut_segments(positions, ends, 10, align=align) for p in s.positions}
+        for align in ("end", "start")
+    }
+    assert {int(e) for e in episode_ends if e in queried["end"]} == {11, 22, 35, 47, 77}  # all but the 7-step one
+    assert {int(e) for e in episode_ends if e in queried["start"]} == {77}
+
+
+def test_segments_reject_an_unknown_alignment():
+    with pytest.raises(ValueError, match="align must be one of"):
+        cut_segments(np.arange(4), np.zeros((4, 1), dtype=bool), 2, align="middle")  # type: ignore[arg-type]
 
 
 @settings(max_examples=200, deadline=None)
 @given(
     ends=arrays(bool, st.tuples(st.integers(1, 60), st.integers(1, 3))),
     length=st.integers(1, 12),
+    align=st.sampled_from(["end", "start"]),
 )
-def test_segments_never_cross_episodes_nor_overlap(ends, length):
+def test_segments_never_cross_episodes_nor_overlap(ends, length, align):
     positions = np.arange(len(ends))
-    segments = cut_segments(positions, ends, length)
+    segments = cut_segments(positions, ends, length, align=align)
     used = set()
     for segment in segments:
         assert len(segment.positions) == length
@@ -42,3 +69,12 @@ def test_segments_never_cross_episodes_nor_overlap(ends, length):
             elif ends[step, env]:
                 run = 0
     assert len(segments) == expected
+    if align == "end":
+        # Every episode end whose episode piece holds a whole segment closes a segment.
+        closing = {(s.env_index, int(s.positions[-1])) for s in segments}
+        for env in range(ends.shape[1]):
+            previous_end = -1
+            for step in np.flatnonzero(ends[:, env]):
+                if step - previous_end >= length:
+                    assert (env, int(step)) in closing
+                previous_end = step

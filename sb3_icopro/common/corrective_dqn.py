@@ -34,11 +34,13 @@ from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.dqn.policies import CnnPolicy, DQNPolicy, MlpPolicy, MultiInputPolicy
 from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 
+from sb3_icopro.common.diagnostics import action_log_names, action_shares, disagreement_share, label_fit, q_values_in_batches
 from sb3_icopro.common.labeled_buffer import LabelBufferFullError, LabeledBuffer
 from sb3_icopro.common.losses import td_loss, td_targets
+from sb3_icopro.common.policies import DUELING_POLICY_ALIASES
 from sb3_icopro.common.recorder import IterationRecorder, action_names_of
 from sb3_icopro.common.replay import transitions_at
-from sb3_icopro.common.segments import Segment, cut_segments
+from sb3_icopro.common.segments import SEGMENT_ALIGNMENTS, Segment, SegmentAlignment, cut_segments
 from sb3_icopro.labelers.base import Correction, Labeler, LabelSink, Query, validate_corrections
 
 SelfCorrectiveDQN = TypeVar("SelfCorrectiveDQN", bound="CorrectiveDQN")
@@ -73,7 +75,8 @@ class CorrectiveDQN(DQN):
     recent transitions on the subclass's :meth:`propagation_loss`. Reference values below are those of the ICoPro
     paper's code.
 
-    :param policy: the policy model (``MlpPolicy``, ``CnnPolicy``, ``MultiInputPolicy``)
+    :param policy: the policy model (``MlpPolicy``, ``CnnPolicy``, ``MultiInputPolicy``, or their dueling
+        variants ``DuelingMlpPolicy``, ``DuelingCnnPolicy``, ``DuelingMultiInputPolicy``, the reference's network)
     :param env: the environment; its reward is the proxy reward
     :param labeler: where corrections come from (also settable by :class:`~sb3_icopro.LabelerCallback`)
     :param label_store: where every answer is persisted (before it is used); e.g. a
@@ -100,6 +103,10 @@ class CorrectiveDQN(DQN):
     :param steps_per_iteration: env steps collected per iteration, all envs together (reference: Atari 5000,
         highway 1000); must be a multiple of the number of envs
     :param segment_length: T, steps per query segment (reference: Atari 25, highway 10)
+    :param segment_alignment: how an episode's steps within an iteration are cut into segments: ``"end"``
+        (default) cuts back from the episode's end, so the steps just before a crash or a game over can be queried;
+        ``"start"`` cuts from its start (the only behaviour of sb3-icopro 0.1), leaving out the last
+        ``len % segment_length`` steps of every episode. See :func:`~sb3_icopro.common.segments.cut_segments`
     :param queries_per_iteration: N_q, segments shown to the labeler per iteration (reference: Atari 20,
         highway 10); 0 trains from the labels already held
     :param max_labels: label budget: once the labeled buffer holds this many labels from queries, no more queries
@@ -107,6 +114,9 @@ class CorrectiveDQN(DQN):
     :param labeled_buffer_size: capacity of the labeled buffer (labels are never evicted)
     :param propagation_recent_iterations: the propagation phase uses the transitions of this many most recent
         iterations (reference: Atari 64, highway 100)
+    :param log_diagnostics: log, every iteration, whether the labels stick (``diagnostics/`` keys: agreement of the
+        greedy policy with the labels, the margin by which they win, the greedy actions on the newest iteration,
+        how often the labeler disagrees with the agent; see docs/icopro.md), and write the logs once per iteration
     :param stats_window_size: window for rollout statistics
     :param tensorboard_log: TensorBoard log folder
     :param policy_kwargs: policy keyword arguments
@@ -120,6 +130,7 @@ class CorrectiveDQN(DQN):
         "MlpPolicy": MlpPolicy,
         "CnnPolicy": CnnPolicy,
         "MultiInputPolicy": MultiInputPolicy,
+        **DUELING_POLICY_ALIASES,
     }
     labeled_buffer: LabeledBuffer
 
@@ -147,10 +158,12 @@ class CorrectiveDQN(DQN):
         max_grad_norm: float = 50.0,
         steps_per_iteration: int = 1000,
         segment_length: int = 10,
+        segment_alignment: SegmentAlignment = "end",
         queries_per_iteration: int = 10,
         max_labels: int | None = None,
         labeled_buffer_size: int = 100_000,
         propagation_recent_iterations: int = 100,
+        log_diagnostics: bool = True,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -195,10 +208,12 @@ class CorrectiveDQN(DQN):
         self.label_store = label_store
         self.steps_per_iteration = steps_per_iteration
         self.segment_length = segment_length
+        self.segment_alignment = segment_alignment
         self.queries_per_iteration = queries_per_iteration
         self.max_labels = max_labels
         self.labeled_buffer_size = labeled_buffer_size
         self.propagation_recent_iterations = propagation_recent_iterations
+        self.log_diagnostics = log_diagnostics
         # Iterations whose train() has run, and labels obtained from queries (not those given up front).
         self.iteration = 0
         self.n_queried_labels = 0
@@ -219,6 +234,10 @@ class CorrectiveDQN(DQN):
                 self.segment_length <= self.steps_per_iteration // n_envs,
                 f"segment_length ({self.segment_length}) is longer than an iteration's steps per env "
                 f"({self.steps_per_iteration // n_envs})",
+            ),
+            (
+                self.segment_alignment in SEGMENT_ALIGNMENTS,
+                f"segment_alignment must be one of {SEGMENT_ALIGNMENTS}, got {self.segment_alignment!r}",
             ),
             (self.queries_per_iteration >= 0, f"queries_per_iteration must be >= 0, got {self.queries_per_iteration}"),
             (
@@ -310,11 +329,67 @@ class CorrectiveDQN(DQN):
         self.query_labels()
         self.sync_target_network()
         self.propagation_phase()
+        self.end_iteration()
 
     def start_iteration(self) -> None:
         self.policy.set_training_mode(True)
         self.iteration += 1
         self.logger.record("train/iteration", self.iteration)
+
+    def end_iteration(self) -> None:
+        """Log how the labels fit after the propagation phase and what the greedy policy now does; write the logs."""
+        if not self.log_diagnostics:
+            return
+        self.log_label_fit("propagation")
+        self.log_greedy_actions()
+        self.dump_logs()
+
+    # diagnostics ---------------------------------------------------------------------------------------------
+    def log_label_fit(self, after: str) -> None:
+        """Record how the greedy policy fits the labels held, as ``diagnostics/label_*_after_<after>``."""
+        if not self.log_diagnostics:
+            return
+        self.policy.set_training_mode(False)
+        fit = label_fit(self.q_net, self.labeled_buffer, self._vec_normalize_env)
+        self.policy.set_training_mode(True)
+        if fit is not None:
+            for key, value in fit.as_dict(suffix=f"_after_{after}").items():
+                self.logger.record(f"diagnostics/{key}", value)
+
+    def log_greedy_actions(self) -> None:
+        """Record the share of each greedy action on the newest iteration's states (``diagnostics/greedy_<name>``)."""
+        assert self.replay_buffer is not None
+        positions = self._newest_positions()
+        observations = self._raw_observations(positions, slice(None))  # type: ignore[arg-type]
+        if isinstance(observations, dict):
+            flat: np.ndarray | dict[str, np.ndarray] = {
+                key: value.reshape(-1, *value.shape[2:]) for key, value in observations.items()
+            }
+        else:
+            flat = observations.reshape(-1, *observations.shape[2:])
+        flat = self.replay_buffer._normalize_obs(flat, self._vec_normalize_env)  # type: ignore[arg-type]
+        obs_tensor, _ = self.policy.obs_to_tensor(flat)
+        self.policy.set_training_mode(False)
+        greedy = q_values_in_batches(self.q_net, obs_tensor).argmax(axis=1)
+        self.policy.set_training_mode(True)
+        n_actions = int(self.action_space.n)  # type: ignore[attr-defined]
+        names = action_log_names(n_actions, action_names_of(self.env) if self.env is not None else None)
+        for name, share in zip(names, action_shares(greedy, n_actions), strict=True):
+            self.logger.record(f"diagnostics/greedy_{name}", float(share))
+
+    def log_query_diagnostics(self, queries: Sequence[Query], corrections: Sequence[Correction]) -> None:
+        """Record how many queried states were corrected and, where the labeler says, how often it disagrees."""
+        if not self.log_diagnostics:
+            return
+        n_states = sum(len(query) for query in queries)
+        n_corrected = sum(len(correction.actions) for correction in corrections)
+        self.logger.record("diagnostics/corrected_share", n_corrected / max(n_states, 1))
+        preferred = getattr(self.labeler, "preferred_actions", None)
+        if preferred is None:
+            return
+        share = disagreement_share([query.actions for query in queries], [preferred(query) for query in queries])
+        if share is not None:
+            self.logger.record("diagnostics/labeler_disagreement", share)
 
     # query ---------------------------------------------------------------------------------------------------
     def query_labels(self) -> int:
@@ -339,6 +414,7 @@ class CorrectiveDQN(DQN):
         if self.label_store is not None:
             self.label_store.record(queries, corrections, labeler_name=self.labeler.name)
         added = self.store_corrections(queries, corrections)
+        self.log_query_diagnostics(queries, corrections)
         self.logger.record("labels/total", len(self.labeled_buffer))
         self.logger.record("labels/this_iteration", added)
         self.logger.record("labels/corrections", self.labeled_buffer.n_corrections)
@@ -360,7 +436,9 @@ class CorrectiveDQN(DQN):
         """Draw ``queries_per_iteration`` of the newest iteration's segments, uniformly without replacement."""
         assert self.replay_buffer is not None
         positions = self._newest_positions()
-        segments = cut_segments(positions, self.replay_buffer.dones[positions], self.segment_length)
+        segments = cut_segments(
+            positions, self.replay_buffer.dones[positions], self.segment_length, align=self.segment_alignment
+        )
         n_queries = min(self.queries_per_iteration, len(segments))
         chosen = np.sort(np.random.choice(len(segments), size=n_queries, replace=False))
         return [(int(index), segments[index]) for index in chosen]

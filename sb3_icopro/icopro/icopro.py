@@ -91,8 +91,10 @@ class ICoPro(CorrectiveDQN):
         self.query_labels()
         if self.use_finetune:
             self.finetune_phase()
+            self.log_label_fit("finetune")
         self.sync_target_network()
         self.propagation_phase()
+        self.end_iteration()
 
     def finetune_phase(self) -> None:
         """Fit Q to the labels alone with the large-margin loss, until the training accuracy reaches the target."""

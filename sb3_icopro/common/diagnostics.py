@@ -1,0 +1,125 @@
+"""Whether the labels stick: how the greedy policy fits the labels, and what it does on the newest iteration.
+
+ICoPro only helps when the corrections it is given change the greedy policy and keep changing it after TD on the
+proxy reward has had its say. These measurements say whether they do; ICoPro and its baselines log them every
+iteration under ``diagnostics/`` (see docs/icopro.md, "Diagnostics").
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_icopro.common.labeled_buffer import LabeledBuffer
+
+QFunction = Callable[[th.Tensor | dict[str, th.Tensor]], th.Tensor]
+
+
+@dataclass(frozen=True)
+class LabelFit:
+    """How a Q-function's greedy policy fits the labels.
+
+    :param agreement: share of labels whose action is the greedy action
+    :param agreement_corrections: the same over corrections only (``nan`` without any)
+    :param agreement_all_good: the same over "all good" labels only (``nan`` without any)
+    :param margin: mean over labels of ``Q(s, a_label) - max_{a != a_label} Q(s, a)``: > 0 where the label wins
+    :param margin_corrections: the same over corrections only (``nan`` without any)
+    """
+
+    agreement: float
+    agreement_corrections: float
+    agreement_all_good: float
+    margin: float
+    margin_corrections: float
+
+    def as_dict(self, suffix: str = "") -> dict[str, float]:
+        """Log key -> value, without the values that are ``nan`` (no labels of that kind)."""
+        values = {
+            "label_agreement": self.agreement,
+            "label_agreement_corrections": self.agreement_corrections,
+            "label_agreement_all_good": self.agreement_all_good,
+            "label_margin": self.margin,
+            "label_margin_corrections": self.margin_corrections,
+        }
+        return {f"{key}{suffix}": value for key, value in values.items() if not np.isnan(value)}
+
+
+def _mean(values: np.ndarray) -> float:
+    return float(values.mean()) if len(values) else float("nan")
+
+
+def q_values_in_batches(
+    q_function: QFunction, observations: th.Tensor | dict[str, th.Tensor], batch_size: int = 512
+) -> np.ndarray:
+    """``q_function`` on ``observations`` in batches without gradients, as an (N, n_actions) array."""
+    first = next(iter(observations.values())) if isinstance(observations, dict) else observations
+    parts = []
+    with th.no_grad():
+        for start in range(0, len(first), batch_size):
+            if isinstance(observations, dict):
+                batch: th.Tensor | dict[str, th.Tensor] = {
+                    key: value[start : start + batch_size] for key, value in observations.items()
+                }
+            else:
+                batch = observations[start : start + batch_size]
+            parts.append(q_function(batch).cpu().numpy())
+    return np.concatenate(parts) if parts else np.zeros((0, 0), dtype=np.float32)
+
+
+def label_fit(
+    q_function: QFunction, labels: LabeledBuffer, vec_normalize_env: VecNormalize | None = None, batch_size: int = 512
+) -> LabelFit | None:
+    """How the greedy policy of ``q_function`` fits every label held; ``None`` when there are none.
+
+    :param q_function: observations -> (N, n_actions) Q-values (e.g. ``model.q_net``)
+    :param labels: the labeled buffer
+    :param vec_normalize_env: the VecNormalize wrapper whose statistics the network sees, if any
+    :param batch_size: labels per forward pass
+    """
+    if len(labels) == 0:
+        return None
+    indices = np.arange(len(labels))
+    observations, label_actions_tensor = labels.get(indices, vec_normalize_env)
+    q_values = q_values_in_batches(q_function, observations, batch_size)
+    label_actions = label_actions_tensor.cpu().numpy()
+    rows = np.arange(len(indices))
+    label_values = q_values[rows, label_actions]
+    others = q_values.copy()
+    others[rows, label_actions] = -np.inf
+    margins = label_values - others.max(axis=1) if q_values.shape[1] > 1 else np.zeros(len(rows))
+    agrees = q_values.argmax(axis=1) == label_actions
+    is_correction = labels.is_correction[: len(labels)] == 1  # type: ignore[attr-defined]
+    return LabelFit(
+        agreement=_mean(agrees),
+        agreement_corrections=_mean(agrees[is_correction]),
+        agreement_all_good=_mean(agrees[~is_correction]),
+        margin=_mean(margins),
+        margin_corrections=_mean(margins[is_correction]),
+    )
+
+
+def action_shares(actions: np.ndarray, n_actions: int) -> np.ndarray:
+    """(n_actions,) share of each action among ``actions``."""
+    counts = np.bincount(np.asarray(actions, dtype=np.int64).reshape(-1), minlength=n_actions)[:n_actions]
+    return counts / max(int(counts.sum()), 1)
+
+
+def action_log_names(n_actions: int, action_names: Sequence[str] | None) -> list[str]:
+    """Names usable in log keys: the env's action names (lower case, no spaces) or ``action_<i>``."""
+    if action_names is None or len(action_names) != n_actions:
+        return [f"action_{index}" for index in range(n_actions)]
+    names = ["".join(c if c.isalnum() else "_" for c in str(name).lower()) for name in action_names]
+    return [name or f"action_{index}" for index, name in enumerate(names)]
+
+
+def disagreement_share(agent_actions: Sequence[np.ndarray], labeler_actions: Sequence[np.ndarray | None]) -> float | None:
+    """Share of queried states where the labeler's own choice differs from the agent's; ``None`` if it never says."""
+    pairs = [(agent, own) for agent, own in zip(agent_actions, labeler_actions, strict=True) if own is not None]
+    if not pairs:
+        return None
+    differs = np.concatenate([np.asarray(agent).reshape(-1) != np.asarray(own).reshape(-1) for agent, own in pairs])
+    return float(differs.mean())
