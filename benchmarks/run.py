@@ -16,6 +16,7 @@ import itertools
 import os
 import pathlib
 import resource
+import shutil
 import subprocess
 import sys
 import time
@@ -31,7 +32,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
-from tasks import ALGORITHM_NAMES, ALGOS, LABELER_AS_POLICY, MODES, TASKS, algo_kwargs, make_labeler
+from tasks import ALGORITHM_NAMES, ALGOS, LABELER_AS_POLICY, LABELERS, MODES, TASKS, algo_kwargs, make_labeler, policy_of
 
 FIELDS = [
     "task",
@@ -62,10 +63,18 @@ class RunSpec:
     budget: int | None
     seed: int
     mode: str
+    log_root: str | None = None
 
     @property
     def key(self) -> tuple[str, ...]:
         return (self.task, self.algo, self.labeler, str(self.budget), str(self.seed))
+
+    @property
+    def log_folder(self) -> pathlib.Path | None:
+        """Where the run's SB3 logs (``progress.csv``, with the ``diagnostics/`` keys) go, if anywhere."""
+        if self.log_root is None:
+            return None
+        return pathlib.Path(self.log_root) / "_".join(self.key)
 
 
 # What a run's results depend on: "-dirty" is added to the commit when any of these differs from it.
@@ -175,7 +184,13 @@ def run_one(spec: RunSpec) -> list[dict[str, Any]]:
     if algo.uses_labels:
         labeler = make_labeler(spec.labeler, task.make_expert("labeler"), n_actions, seed=spec.seed)
         kwargs.update(labeler=labeler, max_labels=spec.budget)
-    model = algo.cls(task.policy, task.make_env(spec.seed, True), seed=spec.seed, **kwargs)
+    model = algo.cls(policy_of(task, algo), task.make_env(spec.seed, True), seed=spec.seed, **kwargs)
+    if spec.log_folder is not None:
+        # SB3's CSV logger: one row per iteration for ICoPro and its baselines, with the diagnostics/ keys.
+        from stable_baselines3.common.logger import configure
+
+        shutil.rmtree(spec.log_folder, ignore_errors=True)  # an unfinished run's logs are made again
+        model.set_logger(configure(str(spec.log_folder), ["csv"]))
 
     def greedy(obs: Any, info: dict[str, Any]) -> int:
         return int(model.predict(obs, deterministic=True)[0][0])
@@ -210,7 +225,13 @@ class EvaluateBetweenRollouts(BaseCallback):
 
 
 def matrix(
-    mode: str, tasks: list[str], algos: list[str], labelers: list[str], budgets: list[int | None], seeds: list[int]
+    mode: str,
+    tasks: list[str],
+    algos: list[str],
+    labelers: list[str],
+    budgets: list[int | None],
+    seeds: list[int],
+    log_root: str | None = None,
 ) -> list[RunSpec]:
     """Every run of the matrix; DQN (no labels) once per task and seed, the labeler's own policy once per labeler."""
     specs = []
@@ -219,7 +240,7 @@ def matrix(
             continue
         if algo == LABELER_AS_POLICY and budget != budgets[0]:
             continue
-        specs.append(RunSpec(task, algo, labeler, budget, seed, mode))
+        specs.append(RunSpec(task, algo, labeler, budget, seed, mode, log_root))
     return specs
 
 
@@ -283,10 +304,16 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--mode", choices=MODES, default="quick")
     parser.add_argument("--tasks", nargs="+", choices=list(TASKS), default=None)
     parser.add_argument("--algos", nargs="+", choices=ALGORITHM_NAMES, default=list(ALGORITHM_NAMES))
-    parser.add_argument("--labelers", nargs="+", default=None, help="expert, noisy")
+    parser.add_argument("--labelers", nargs="+", choices=LABELERS, default=None)
     parser.add_argument("--budgets", nargs="+", type=int, default=None, help="label budgets (max_labels)")
     parser.add_argument("--seeds", nargs="+", type=int, default=None)
     parser.add_argument("--out", type=pathlib.Path, default=None)
+    parser.add_argument(
+        "--logs",
+        type=pathlib.Path,
+        default=None,
+        help="folder for each run's SB3 CSV logs (default: <out without .csv>_logs/); diagnostics are read from them",
+    )
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="parallel runs on this machine")
     parser.add_argument("--ray-address", default=None, help="run on a Ray cluster: ray.init(address=...)")
     args = parser.parse_args(argv)
@@ -303,7 +330,8 @@ def main(argv: list[str] | None = None) -> None:
     seeds = args.seeds if args.seeds is not None else defaults[3]
     out = args.out or pathlib.Path(__file__).parent / "results" / f"{args.mode}.csv"
 
-    specs = matrix(args.mode, tasks, args.algos, labelers, budgets, seeds)
+    logs = args.logs or out.with_name(f"{out.stem}_logs")
+    specs = matrix(args.mode, tasks, args.algos, labelers, budgets, seeds, str(logs))
     todo = prepare_csv(out, specs)
     print(f"{len(specs)} runs in the matrix, {len(specs) - len(todo)} already finished in {out}, {len(todo)} to run")
     from tqdm.rich import tqdm

@@ -13,9 +13,11 @@ from typing import Any
 import gymnasium as gym
 from stable_baselines3 import DQN
 from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from sb3_icopro import PVP, RLIF, DQfD, ICoPro
+from sb3_icopro.common.policies import DUELING_POLICY_ALIASES
 from sb3_icopro.common.torch_layers import SmallAtariCNN
 from sb3_icopro.experts import CartPoleExpert, ScriptedExpert
 from sb3_icopro.labelers import Labeler, OracleLabeler
@@ -134,6 +136,29 @@ TASKS: dict[str, Task] = {
         eval_episodes={"smoke": 1, "quick": 5, "full": 10, "long": 10},
         cost="highway-fast-v0 (~40-60 env steps/s here): ~2-4 min per 4k-step run with evaluation",
     ),
+    "highway-fast-20k": Task(
+        name="highway-fast-20k",
+        make_env=_highway_env,
+        make_expert=_highway_expert,
+        # The reference's highway network: a 128-128 trunk, then 128-unit value and advantage streams.
+        policy="DuelingMlpPolicy",
+        hyperparams=dict(
+            steps_per_iteration=500,
+            segment_length=10,
+            segment_alignment="end",
+            queries_per_iteration=30,
+            propagation_recent_iterations=100,
+            n_steps=20,
+            buffer_size=50_000,
+            labeled_buffer_size=2_000,
+            finetune_learning_rate=1e-3,
+            finetune_max_epochs=1000,
+        ),
+        timesteps={"smoke": 1000, "quick": 4000, "full": 20_000, "long": 20_000},
+        eval_every={"smoke": 500, "quick": 2000, "full": 5000, "long": 5000},
+        eval_episodes={"smoke": 2, "quick": 10, "full": 50, "long": 50},
+        cost="highway-fast-v0, 20k steps, 50 evaluation episodes every 5k steps: ~10 min per run, two at a time",
+    ),
     "pong": Task(
         name="pong",
         make_env=_pong_env,
@@ -173,6 +198,13 @@ ALGOS: dict[str, Algo] = {
     "icopro": Algo(ICoPro),
     "icopro-no-finetune": Algo(ICoPro, {"use_finetune": False}),
     "icopro-no-pseudo": Algo(ICoPro, {"use_pseudo_labels": False}),
+    # Behaviour cloning on the same labels with the margin loss (and the pseudo-label term): no proxy reward.
+    "labels-only": Algo(ICoPro, {"use_td": False}),
+    # One change each from the task's settings, to test one cause at a time.
+    "icopro-start-cut": Algo(ICoPro, {"segment_alignment": "start"}),
+    "icopro-ft-lr-1e-4": Algo(ICoPro, {"finetune_learning_rate": 1e-4}),
+    "icopro-10-queries": Algo(ICoPro, {"queries_per_iteration": 10}),
+    "icopro-mlp-64": Algo(ICoPro, {"policy": "MlpPolicy"}),
     "dqfd": Algo(DQfD),
     "pvp": Algo(PVP),
     "rlif": Algo(RLIF, {"n_steps": 1}),
@@ -182,19 +214,40 @@ ALGOS: dict[str, Algo] = {
 LABELER_AS_POLICY = "labeler"
 ALGORITHM_NAMES = (*ALGOS, LABELER_AS_POLICY)
 
-ICOPRO_ONLY = {"use_finetune", "use_pseudo_labels", "finetune_max_epochs", "finetune_target_accuracy"}
+ICOPRO_ONLY = {
+    "use_finetune",
+    "use_pseudo_labels",
+    "finetune_max_epochs",
+    "finetune_target_accuracy",
+    "finetune_learning_rate",
+}
+
+
+LABELERS = ("expert", "noisy", "expert-earliest")
 
 
 def make_labeler(name: str, expert: ScriptedExpert, n_actions: int, seed: int) -> Labeler:
-    """``expert``: the scripted expert, one correction per segment; ``noisy``: the same, 30% random corrections."""
-    oracle = OracleLabeler(expert, corrections_per_segment=1)
-    if name == "expert":
-        return oracle
+    """The labeler called ``name``, one correction per segment.
+
+    ``expert``: the scripted expert, correcting the state of largest value gap where the expert has values (the
+    reference's rule), else the earliest disagreement; ``noisy``: the same, 30% of corrections random;
+    ``expert-earliest``: the expert correcting the earliest disagreement (sb3-icopro 0.1's rule for scripted experts).
+    """
+    if name not in LABELERS:
+        raise ValueError(f"Unknown labeler {name!r}: expected one of {LABELERS}")
+    oracle = OracleLabeler(expert, corrections_per_segment=1, correct_by="earliest" if name == "expert-earliest" else "q_diff")
     if name == "noisy":
         from sb3_icopro.labelers import NoisyLabeler
 
         return NoisyLabeler(oracle, random_action_prob=0.3, n_actions=n_actions, seed=seed)
-    raise ValueError(f"Unknown labeler {name!r}: expected 'expert' or 'noisy'")
+    return oracle
+
+
+def policy_of(task: Task, algo: Algo) -> str | type[BasePolicy]:
+    """The policy an algorithm runs on a task: the algorithm's own choice, else the task's; dueling aliases are
+    resolved to their class, which SB3's own DQN takes too."""
+    name = algo.kwargs.get("policy", task.policy)
+    return DUELING_POLICY_ALIASES.get(name, name)
 
 
 def algo_kwargs(task: Task, algo: Algo) -> dict[str, Any]:
@@ -216,7 +269,8 @@ def algo_kwargs(task: Task, algo: Algo) -> dict[str, Any]:
             policy_kwargs=task.policy_kwargs or None,
             **task.dqn_hyperparams,
         )
-    kwargs = {**task.hyperparams, **algo.kwargs, "policy_kwargs": task.policy_kwargs or None}
+    own = {key: value for key, value in algo.kwargs.items() if key != "policy"}
+    kwargs = {**task.hyperparams, **own, "policy_kwargs": task.policy_kwargs or None}
     if not issubclass(algo.cls, ICoPro):
         kwargs = {key: value for key, value in kwargs.items() if key not in ICOPRO_ONLY}
     return kwargs

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pathlib
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -10,9 +12,9 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack
 
 from sb3_icopro import ICoPro
 from sb3_icopro.envs.atari_ram import ACTION_HISTORY_KEY, RAM_HISTORY_KEY, RAM_KEY, AtariRamInfoWrapper
-from sb3_icopro.envs.highway import REFERENCE_CONFIG
+from sb3_icopro.envs.highway import REFERENCE_CONFIG, labeler_config
 from sb3_icopro.experts import FreewayExpert, HighwayExpert, KinematicsLayout, PongExpert
-from sb3_icopro.experts.highway import FASTER, LANE_LEFT, LANE_RIGHT, SLOWER
+from sb3_icopro.experts.highway import FASTER, IDLE, LANE_LEFT, LANE_RIGHT, SLOWER
 from sb3_icopro.labelers import Correction, LabelerWrapper, OracleLabeler, Query
 
 highway_env = pytest.importorskip("highway_env")
@@ -79,6 +81,47 @@ def test_highway_expert_drives_highway_fast():
             total, done = total + reward, terminated or truncated
         returns.append(total)
     assert min(returns) > 20  # always IDLE scores about 10.5, always FASTER 6.3 (docs/labelers.md)
+
+
+# Observations of seeded highway-fast-v0 and reference highway-v0 episodes (make_highway_env(proxy="lane_change"),
+# the expert's action with probability 0.85, else a random one) and the actions HighwayExpert.from_config(
+# labeler_config(fast)).act took in them before act was split into plan values and a choice.
+DECISIONS = pathlib.Path(__file__).parent / "data" / "highway_expert_decisions.npz"
+
+
+@pytest.mark.parametrize("fast", [True, False])
+def test_highway_expert_values_agree_with_its_decisions(fast):
+    expert = HighwayExpert.from_config(labeler_config(fast=fast))
+    with np.load(DECISIONS) as recorded:
+        observations = recorded[f"{'fast' if fast else 'reference'}_observations"]
+        decisions = recorded[f"{'fast' if fast else 'reference'}_actions"]
+    actions = np.array([expert.act(observation, {}) for observation in observations])
+    np.testing.assert_array_equal(actions, decisions)
+    values = expert.predict_values(observations)
+    assert values.shape == (len(observations), 5) and np.isfinite(values).all()
+    assert expert.action_values(observations[0], {}).shape == (5,)
+    # act is the argmax of the values, ties (common: e.g. LANE_LEFT in the leftmost lane is IDLE) broken in favour
+    # of keeping the lane and speed.
+    preference = [IDLE, FASTER, LANE_RIGHT, LANE_LEFT, SLOWER]
+    for action, row in zip(actions, values, strict=True):
+        best = np.flatnonzero(row >= row.max() - 1e-9)
+        assert action == min(best, key=preference.index)
+    both_actions, both_values = expert.predict_with_values(observations)
+    np.testing.assert_array_equal(both_actions, decisions)
+    np.testing.assert_array_equal(both_values, values)
+
+
+def test_highway_values_on_hand_made_traffic():
+    expert = HighwayExpert(layout=KinematicsLayout(lanes_count=3))
+    free = expert.action_values(kinematics(1, 25.0, []), {})
+    assert free.argmax() == FASTER and np.ptp(free) < 1.0  # on a free road no action costs much
+    # Behind a slow car with a car on the left, only LANE_RIGHT avoids a crash: the other actions cost a crash.
+    escape = expert.action_values(kinematics(1, 30.0, [(12.0, 1, 20.0), (0.0, 0, 30.0)]), {})
+    assert escape.argmax() == LANE_RIGHT
+    assert escape[LANE_RIGHT] - np.delete(escape, LANE_RIGHT).max() > expert.crash_penalty
+    # In the leftmost lane, LANE_LEFT keeps the lane: the same value as IDLE.
+    leftmost = expert.action_values(kinematics(0, 25.0, []), {})
+    assert leftmost[LANE_LEFT] == leftmost[IDLE]
 
 
 # ---------------------------------------------------------------------------------------------------- Atari RAM

@@ -13,7 +13,7 @@ import torch as th
 from conftest import SMALL_ICOPRO, ScriptedLabeler, cartpole_zero_proxy
 
 from sb3_icopro import ICoPro
-from sb3_icopro.experts import CartPoleExpert
+from sb3_icopro.experts import CartPoleExpert, ScriptedExpert
 from sb3_icopro.labelers import (
     BudgetedLabeler,
     Correction,
@@ -115,6 +115,100 @@ def test_oracle_over_a_scripted_expert():
     observations = np.array([[0, 0, 0.1, 0], [0, 0, -0.1, 0], [0, 0, 0.1, 0]])
     (correction,) = OracleLabeler(CartPoleExpert(), corrections_per_segment=None).label([make_query(observations, [1, 1, 0])])
     assert dict(correction.actions) == {1: 0, 2: 1}
+
+
+class ValueTableExpert(ScriptedExpert):
+    """A scripted expert whose action values are the observation itself; counts the states it evaluates."""
+
+    def __init__(self) -> None:
+        self.evaluated = 0
+
+    def act(self, observation, info):
+        return int(np.argmax(observation))
+
+    def action_values(self, observation, info):
+        self.evaluated += 1
+        return np.asarray(observation, dtype=np.float64)
+
+    def act_with_values(self, observation, info):
+        values = self.action_values(observation, info)
+        return int(np.argmax(values)), values
+
+
+# Q_TABLE and AGENT disagree at steps 1 (q_diff 2), 2 (0.1), 3 (9) and 4 (a tie, q_diff 0): the earliest rule takes
+# 1, then 2, then 4; the q_diff rule 3, then 1, then 2, never 4.
+@pytest.mark.parametrize(
+    ("correct_by", "per_segment", "expected"),
+    [
+        ("q_diff", 1, {3: 2}),
+        ("q_diff", 2, {1: 1, 3: 2}),
+        ("q_diff", None, {1: 1, 2: 0, 3: 2}),
+        ("earliest", 1, {1: 1}),
+        ("earliest", 2, {1: 1, 2: 0}),
+        ("earliest", None, {1: 1, 2: 0, 3: 2, 4: 0}),
+    ],
+)
+def test_oracle_over_a_scripted_expert_with_values_follows_correct_by(correct_by, per_segment, expected):
+    labeler = OracleLabeler(ValueTableExpert(), corrections_per_segment=per_segment, correct_by=correct_by)
+    (correction,) = labeler.label([make_query(Q_TABLE, AGENT)])
+    assert dict(correction.actions) == expected
+
+
+def test_oracle_correct_by_applies_to_q_values_and_falls_back_to_earliest_without_values():
+    (earliest,) = OracleLabeler(QTableModel(), correct_by="earliest").label([make_query(Q_TABLE, AGENT)])
+    assert dict(earliest.actions) == {1: 1}
+    # A scripted expert without values: q_diff cannot be computed, so the earliest disagreements are corrected.
+    observations = np.array([[0, 0, 0.1, 0], [0, 0, -0.1, 0], [0, 0, 0.1, 0]])
+    for correct_by in ("q_diff", "earliest"):
+        (correction,) = OracleLabeler(CartPoleExpert(), correct_by=correct_by).label([make_query(observations, [1, 1, 0])])
+        assert dict(correction.actions) == {1: 0}
+
+
+def test_oracle_rejects_an_unknown_correct_by():
+    with pytest.raises(ValueError, match=r"correct_by must be one of \('q_diff', 'earliest'\).*'largest'"):
+        OracleLabeler(QTableModel(), correct_by="largest")
+
+
+def test_q_values_of_a_scripted_expert():
+    np.testing.assert_array_equal(q_values_of(ValueTableExpert(), Q_TABLE), Q_TABLE)
+    assert q_values_of(ValueTableExpert(), Q_TABLE[:1]).shape == (1, 3)
+    assert q_values_of(CartPoleExpert(), np.zeros((3, 4))) is None
+    actions, values = ValueTableExpert().predict_with_values(Q_TABLE)
+    np.testing.assert_array_equal(actions, Q_TABLE.argmax(axis=1))
+    np.testing.assert_array_equal(values, Q_TABLE)
+    actions, values = CartPoleExpert().predict_with_values(np.zeros((3, 4)))
+    assert actions.shape == (3,) and values is None
+
+
+def test_preferred_actions():
+    query = make_query(Q_TABLE, AGENT)
+    oracle = OracleLabeler(QTableModel())
+    np.testing.assert_array_equal(oracle.preferred_actions(query), [0, 1, 0, 2, 0])
+    # Wrappers say what their base thinks: no noise, whatever the budget.
+    noisy = NoisyLabeler(oracle, 1.0, n_actions=3, seed=0)
+    np.testing.assert_array_equal(noisy.preferred_actions(query), [0, 1, 0, 2, 0])
+    spent = BudgetedLabeler(PartialLabeler(noisy, 0.0), max_labels=0)
+    np.testing.assert_array_equal(spent.preferred_actions(query), [0, 1, 0, 2, 0])
+    np.testing.assert_array_equal(OracleLabeler(CartPoleExpert()).preferred_actions(queries(1)[0]), [0] * 5)
+    assert ScriptedLabeler(lambda q: Correction()).preferred_actions(query) is None
+    assert NoisyLabeler(ScriptedLabeler(lambda q: Correction()), 0.5, n_actions=3).preferred_actions(query) is None
+
+
+def test_preferred_actions_after_label_do_not_ask_the_oracle_again():
+    expert = ValueTableExpert()
+    oracle = OracleLabeler(expert)
+    batch = [make_query(Q_TABLE, AGENT, segment_index=i) for i in range(3)]
+    oracle.label(batch)
+    assert expert.evaluated == 3 * len(Q_TABLE)  # actions and values from one evaluation per state
+    for query in batch:
+        np.testing.assert_array_equal(oracle.preferred_actions(query), [0, 1, 0, 2, 0])
+    assert expert.evaluated == 3 * len(Q_TABLE)
+    # A query with the same key but other states (a new run, a test) is not mistaken for the cached one.
+    other = make_query(Q_TABLE[::-1], AGENT, segment_index=0)
+    np.testing.assert_array_equal(oracle.preferred_actions(other), [0, 2, 0, 1, 0])
+    # Queries sharing a key within one batch each get their own answer.
+    first, second = oracle.label([make_query(Q_TABLE, AGENT), make_query(Q_TABLE[::-1], AGENT)])
+    assert dict(first.actions) == {3: 2} and dict(second.actions) == {3: 1}
 
 
 # ------------------------------------------------------------------------------------------------------ noise

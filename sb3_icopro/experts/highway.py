@@ -26,6 +26,19 @@ VEHICLE_LENGTH = 5.0  # highway-env's Vehicle.LENGTH, m
 MAX_SPEED = 40.0  # highway-env's Vehicle.MAX_SPEED, m/s, which sets the default feature ranges
 DEFAULT_FEATURES = ("presence", "x", "y", "vx", "vy")
 DEFAULT_TARGET_SPEEDS = (20.0, 25.0, 30.0)  # highway-env's MDPVehicle.DEFAULT_TARGET_SPEEDS
+N_ACTIONS = 5
+# Among equally good actions, prefer keeping the lane and speed.
+PREFERENCE = (IDLE, FASTER, LANE_RIGHT, LANE_LEFT, SLOWER)
+TIE_TOLERANCE = 1e-9  # values this close count as equal
+
+
+def best_action(values: np.ndarray) -> int:
+    """The action of best value, ties (within :data:`TIE_TOLERANCE`) broken by :data:`PREFERENCE`.
+
+    :param values: (5,) a value per action
+    """
+    best = set(np.flatnonzero(values >= values.max() - TIE_TOLERANCE).tolist())
+    return next(action for action in PREFERENCE if action in best)
 
 
 @dataclass(frozen=True)
@@ -104,7 +117,9 @@ class HighwayExpert(ScriptedExpert):
     Each decision it looks a few seconds ahead: for every pair of next two actions (then a cautious keep-lane
     continuation) it predicts its own motion with highway-env's speed and lane controllers and the observed cars'
     motion at constant speed, and takes the first action of the pair with the best predicted reward, where a
-    predicted contact (with a safety margin) costs a crash.
+    predicted contact (with a safety margin) costs a crash. :meth:`action_values` gives each first action's value
+    (that of its best pair), so that :class:`~sb3_icopro.labelers.OracleLabeler` corrects where the agent's action
+    costs the most.
 
     Build it from the environment it drives or labels, so that it decodes the observation as the env encodes it
     and values speed and lanes as the env rewards them: ``HighwayExpert.from_env(env)``.
@@ -213,6 +228,24 @@ class HighwayExpert(ScriptedExpert):
         return (raw - worst) / (best - worst)
 
     def act(self, observation: np.ndarray, info: Mapping[str, Any]) -> int:
+        return self.act_with_values(observation, info)[0]
+
+    def action_values(self, observation: np.ndarray, info: Mapping[str, Any]) -> np.ndarray:
+        """(5,) the predicted value of each first action: that of the best plan starting with it.
+
+        Values are discounted sums of the predicted reward (scaled to [0, 1] per second, as the env scales it), less
+        ``crash_penalty`` for a predicted crash; :meth:`act` takes the best one, ties broken by :data:`PREFERENCE`.
+        """
+        plan_values = self._plan_values(observation)
+        first = self._plans[:, 0]
+        return np.array([plan_values[first == action].max() for action in range(N_ACTIONS)])
+
+    def act_with_values(self, observation: np.ndarray, info: Mapping[str, Any]) -> tuple[int, np.ndarray]:
+        values = self.action_values(observation, info)
+        return best_action(values), values
+
+    def _plan_values(self, observation: np.ndarray) -> np.ndarray:
+        """(n_plans,) the predicted value of each plan of :attr:`_plans`."""
         values = self.layout.decode(observation)
         lanes = self.layout.lanes_count
         ego_y, ego_speed = float(values["y"][0]), float(values["vx"][0])
@@ -277,11 +310,7 @@ class HighwayExpert(ScriptedExpert):
                 value -= np.where(alive & crashed, discount * self.crash_penalty, 0.0)
                 alive &= ~crashed
             discount *= 0.9
-        best = np.flatnonzero(value >= value.max() - 1e-9)
-        # Among equally good plans, prefer keeping the lane and speed.
-        rank = np.argsort([IDLE, FASTER, LANE_RIGHT, LANE_LEFT, SLOWER])
-        first = self._plans[best, 0]
-        return int(first[np.argmin(rank[first])])
+        return value
 
     def _others_at(
         self, t: float, other_x: np.ndarray, other_y: np.ndarray, other_speed: np.ndarray, other_target_y: np.ndarray

@@ -118,6 +118,17 @@ class Labeler(ABC):
         :return: one :class:`Correction` per query, in the same order
         """
 
+    def preferred_actions(self, query: Query) -> np.ndarray | None:
+        """The action the labeler would take at each state of the query, when it can say; ``None`` otherwise.
+
+        For diagnostics (how often the labeler disagrees with the agent, which corrections it chose among those it
+        could have made); it labels nothing. The default says nothing: a person or a recording cannot say.
+
+        :param query: a segment, asked about or not
+        :return: (T,) one action per state of ``query``, or ``None``
+        """
+        return None
+
     @property
     def name(self) -> str:
         """A short name for logs and the label store."""

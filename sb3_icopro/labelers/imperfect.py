@@ -42,6 +42,11 @@ class LabelerWrapper(Labeler):
             raise InvalidCorrectionError(f"{self.base.name} returned {len(corrections)} answers to {len(queries)} queries")
         return corrections
 
+    def preferred_actions(self, query: Query) -> np.ndarray | None:
+        """``base``'s preferred actions: what the underlying labeler thinks, before this wrapper changes its answers
+        (no noise, no budget, no skipping)."""
+        return self.base.preferred_actions(query)
+
     @property
     def needs_frames(self) -> bool:  # type: ignore[override]
         return self.base.needs_frames
@@ -56,7 +61,8 @@ class NoisyLabeler(LabelerWrapper):
     ``random_action_prob`` (the paper's ``cf_random``).
 
     The random action is drawn from all ``n_actions`` actions, so it may by chance be the original one, or the
-    agent's own. "All good" and skipped answers are passed through unchanged.
+    agent's own. "All good" and skipped answers are passed through unchanged. :meth:`preferred_actions` are
+    ``base``'s, without noise: what the underlying labeler thinks, not what this one answers.
 
     :param base: the labeler whose answers are perturbed
     :param random_action_prob: probability that a corrective action is replaced, in [0, 1]

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import importlib
 import pathlib
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
@@ -22,11 +23,22 @@ class Predictor(Protocol):
     ) -> tuple[np.ndarray, Any]: ...
 
 
-def q_values_of(model: Any, observations: np.ndarray | dict[str, np.ndarray]) -> np.ndarray | None:
-    """Expected Q-values (N, n_actions) of a value-based SB3 model, or ``None`` when it has none.
+def q_values_of(
+    model: Any,
+    observations: np.ndarray | dict[str, np.ndarray],
+    infos: Sequence[Mapping[str, Any]] | None = None,
+) -> np.ndarray | None:
+    """Per-action values (N, n_actions) of the model's states, or ``None`` when it has none.
 
-    DQN-family policies expose ``q_net``; QR-DQN's quantiles are averaged into expected values.
+    DQN-family policies expose ``q_net``; QR-DQN's quantiles are averaged into expected values. A
+    :class:`ScriptedExpert` gives its :meth:`~ScriptedExpert.predict_values` (``None`` when it has no values).
+
+    :param model: an SB3 model, a scripted expert, or any object with ``predict``
+    :param observations: a batch of observations
+    :param infos: the steps' info dicts, one per observation, for a scripted expert (ignored otherwise)
     """
+    if isinstance(model, ScriptedExpert):
+        return model.predict_values(observations, infos=infos)  # type: ignore[arg-type]
     policy = getattr(model, "policy", None)
     if policy is None or not hasattr(policy, "obs_to_tensor"):
         return None
@@ -66,22 +78,55 @@ def algorithm_class(name: str) -> type[Any]:
     return known[wanted]
 
 
+CORRECTION_RULES = ("q_diff", "earliest")
+
+
+@dataclass(frozen=True)
+class _Opinion:
+    """What the oracle thinks of the states of one query (kept between :meth:`OracleLabeler.label` and
+    :meth:`OracleLabeler.preferred_actions`).
+
+    :param actions: (T,) the oracle's action in each state
+    :param values: (T, n_actions) its value of each action, or ``None`` when it has none (or none was asked for)
+    """
+
+    actions: np.ndarray
+    values: np.ndarray | None
+
+
 class OracleLabeler(Labeler):
     """Corrects the agent with another policy's actions.
 
-    With Q-values (DQN family), the states with the largest ``q_diff = Q(s, a_oracle) - Q(s, a_agent) > 0`` are
-    corrected; without them, the earliest states where the oracle's action differs from the agent's.
+    Among the states where the oracle's action differs from the agent's, it corrects (``correct_by``):
+
+    - ``"q_diff"`` (the reference rule, the default): those of largest ``q_diff = Q(s, a_oracle) - Q(s, a_agent)
+      > 0``, with the model's Q-values (DQN family) or a scripted expert's
+      :meth:`~sb3_icopro.experts.ScriptedExpert.action_values`. An oracle without values (a PPO, a scripted expert
+      that scores no actions) falls back to the earliest disagreements;
+    - ``"earliest"``: the earliest ones, whatever the values.
 
     :param model: the oracle: an SB3 model, or any object with ``predict(obs, deterministic=True)``
     :param corrections_per_segment: how many states of a segment to correct at most (reference: 1);
         ``None`` corrects every state that needs it
+    :param correct_by: which disagreements to correct first: ``"q_diff"`` or ``"earliest"`` (see above)
     """
 
-    def __init__(self, model: Predictor, corrections_per_segment: int | None = 1) -> None:
+    _CACHE_SIZE = 4096  # opinions kept for :meth:`preferred_actions` between two calls of :meth:`label`
+
+    def __init__(self, model: Predictor, corrections_per_segment: int | None = 1, correct_by: str = "q_diff") -> None:
         if corrections_per_segment is not None and corrections_per_segment < 1:
             raise ValueError(f"corrections_per_segment must be >= 1 or None, got {corrections_per_segment}")
+        if correct_by not in CORRECTION_RULES:
+            raise ValueError(
+                f"correct_by must be one of {CORRECTION_RULES} (largest value gap first, or earliest state first), "
+                f"got {correct_by!r}"
+            )
         self.model = model
         self.corrections_per_segment = corrections_per_segment
+        self.correct_by = correct_by
+        # The opinions formed by the last call of label() (and by preferred_actions() since), so that
+        # preferred_actions() on the same queries costs nothing: query_key -> (query, opinion).
+        self._opinions: dict[tuple[int, int, int], tuple[Query, _Opinion]] = {}
 
     @classmethod
     def from_checkpoint(
@@ -90,6 +135,7 @@ class OracleLabeler(Labeler):
         algo: str | type[Any] = "dqn",
         corrections_per_segment: int | None = 1,
         custom_objects: dict[str, Any] | None = None,
+        correct_by: str = "q_diff",
     ) -> OracleLabeler:
         """An oracle from a model saved by SB3 or sb3-contrib (``model.save(path)``), loaded on the CPU.
 
@@ -103,29 +149,58 @@ class OracleLabeler(Labeler):
         :param corrections_per_segment: see :class:`OracleLabeler`
         :param custom_objects: passed to the algorithm's ``load`` (e.g. to replace schedules saved by an older
             version)
+        :param correct_by: see :class:`OracleLabeler`
         """
         path = pathlib.Path(path)
         if not path.exists() and not path.with_suffix(".zip").exists():
             raise FileNotFoundError(f"No model checkpoint at {path}")
         algo_class = algorithm_class(algo) if isinstance(algo, str) else algo
         model = algo_class.load(path, device="cpu", custom_objects=custom_objects)
-        return cls(model, corrections_per_segment=corrections_per_segment)
+        return cls(model, corrections_per_segment=corrections_per_segment, correct_by=correct_by)
 
     def label(self, queries: Sequence[Query]) -> list[Correction]:
-        return [self._correct(query) for query in queries]
+        opinions = [self._opinion(query) for query in queries]
+        self._opinions = {query_key(query): (query, opinion) for query, opinion in zip(queries, opinions, strict=True)}
+        return [self._correct(query, opinion) for query, opinion in zip(queries, opinions, strict=True)]
 
-    def _correct(self, query: Query) -> Correction:
+    def preferred_actions(self, query: Query) -> np.ndarray:
+        """The oracle's action in each state of ``query`` (T,), whether or not :meth:`label` would correct it.
+
+        The oracle is not asked again about a query of the last :meth:`label` call.
+        """
+        return self._opinion(query).actions
+
+    def _opinion(self, query: Query) -> _Opinion:
+        key = query_key(query)
+        cached = self._opinions.get(key)
+        if cached is not None and same_states(cached[0], query):
+            return cached[1]
+        opinion = self._ask_oracle(query)
+        if len(self._opinions) >= self._CACHE_SIZE:
+            self._opinions.clear()
+        self._opinions[key] = (query, opinion)
+        return opinion
+
+    def _ask_oracle(self, query: Query) -> _Opinion:
+        wants_values = self.correct_by == "q_diff"
         if isinstance(self.model, ScriptedExpert):
             # Scripted experts may read the step's info (e.g. the emulator RAM).
-            oracle_actions, _ = self.model.predict(query.observations, infos=query.infos)  # type: ignore[arg-type]
+            if wants_values:
+                actions, values = self.model.predict_with_values(query.observations, infos=query.infos)  # type: ignore[arg-type]
+            else:
+                actions, _ = self.model.predict(query.observations, infos=query.infos)  # type: ignore[arg-type]
+                values = None
         else:
-            oracle_actions, _ = self.model.predict(query.observations, deterministic=True)
-        oracle_actions = np.asarray(oracle_actions).reshape(-1)
+            actions, _ = self.model.predict(query.observations, deterministic=True)
+            values = q_values_of(self.model, query.observations) if wants_values else None
+        return _Opinion(np.asarray(actions).reshape(-1), values)
+
+    def _correct(self, query: Query, opinion: _Opinion) -> Correction:
+        oracle_actions = opinion.actions
         wrong = np.flatnonzero(oracle_actions != query.actions)
-        q_values = q_values_of(self.model, query.observations)
-        if q_values is not None:
+        if self.correct_by == "q_diff" and opinion.values is not None:
             steps = np.arange(len(query))
-            q_diff = q_values[steps, oracle_actions] - q_values[steps, query.actions]
+            q_diff = opinion.values[steps, oracle_actions] - opinion.values[steps, query.actions]
             wrong = wrong[q_diff[wrong] > 0]
             wrong = wrong[np.argsort(-q_diff[wrong], kind="stable")]
         chosen = wrong[: self.corrections_per_segment]
@@ -134,3 +209,23 @@ class OracleLabeler(Labeler):
     @property
     def name(self) -> str:
         return f"OracleLabeler({type(self.model).__name__})"
+
+
+def query_key(query: Query) -> tuple[int, int, int]:
+    """(iteration, segment_index, env_index): identifies a query of a run."""
+    return (query.iteration, query.segment_index, query.env_index)
+
+
+def same_states(a: Query, b: Query) -> bool:
+    """Whether two queries show the same states (the oracle's opinion of one holds for the other)."""
+    if a is b:
+        return True
+    if query_key(a) != query_key(b) or len(a) != len(b):
+        return False
+    if isinstance(a.observations, dict) or isinstance(b.observations, dict):
+        if not (isinstance(a.observations, dict) and isinstance(b.observations, dict)):
+            return False
+        if a.observations.keys() != b.observations.keys():
+            return False
+        return all(np.array_equal(a.observations[k], b.observations[k]) for k in a.observations)
+    return bool(np.array_equal(a.observations, b.observations))
