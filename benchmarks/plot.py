@@ -3,9 +3,12 @@
     python benchmarks/plot.py benchmarks/results/full.csv --out docs/images      # one PNG per task and axis
     python benchmarks/plot.py benchmarks/results/full.csv --table                # markdown table on stdout
     python benchmarks/plot.py benchmarks/results/long.csv --out docs/images --suffix _long
+    python benchmarks/plot.py benchmarks/results/highway20k.csv --out docs/images --diagnostics
 
 Curves are the mean over seeds of the true return, with a 95% confidence band (t-interval over seeds), against
-env steps and against labels used.
+env steps and against labels used. ``--diagnostics`` also draws, from the runs' SB3 logs (``<csv stem>_logs/``),
+whether the labels stick: the greedy policy's agreement with the labels after finetune and after propagation, the
+margin by which corrections win, how often the labeler disagrees with the agent, and the greedy actions.
 """
 
 from __future__ import annotations
@@ -117,19 +120,136 @@ def table(frame: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
+KEY_PARTS = ("task", "algo", "labeler", "budget", "seed")
+
+# (column, title) of the panels of the diagnostics figure; each is drawn where the logs have it.
+DIAGNOSTIC_PANELS = (
+    ("diagnostics/label_agreement_corrections_after_finetune", "corrections kept: after finetune"),
+    ("diagnostics/label_agreement_corrections_after_propagation", "corrections kept: after propagation"),
+    ("diagnostics/label_agreement_all_good_after_propagation", '"all good" labels kept: after propagation'),
+    ("diagnostics/label_margin_corrections_after_propagation", "margin of corrections after propagation (Q units)"),
+    ("diagnostics/labeler_disagreement", "queried states where the labeler disagrees"),
+    ("diagnostics/corrected_share", "queried states corrected"),
+)
+
+
+def load_diagnostics(csv_path: pathlib.Path, logs: pathlib.Path | None = None) -> pd.DataFrame:
+    """Every iteration's logged values of every run of a benchmark CSV, from ``<csv stem>_logs/<key>/progress.csv``.
+
+    :return: one row per iteration, with the run's key fields; empty when there are no logs
+    """
+    logs = logs or csv_path.with_name(f"{csv_path.stem}_logs")
+    frames = []
+    for progress in sorted(logs.glob("*/progress.csv")):
+        parts = progress.parent.name.split("_")
+        if len(parts) != len(KEY_PARTS) or progress.stat().st_size == 0:
+            continue
+        frame = pd.read_csv(progress)
+        if "train/iteration" not in frame:
+            continue
+        frame = frame[frame["train/iteration"].notna()].copy()
+        for name, value in zip(KEY_PARTS, parts, strict=True):
+            frame[name] = value
+        frames.append(frame)
+    if not frames:
+        return pd.DataFrame(columns=[*KEY_PARTS, "train/iteration"])
+    frame = pd.concat(frames, ignore_index=True)
+    frame["variant"] = frame["algo"] + " (" + frame["labeler"] + ")"
+    return frame
+
+
+def plot_diagnostics(frame: pd.DataFrame, out: pathlib.Path, suffix: str = "") -> list[pathlib.Path]:
+    """Per task: the diagnostics panels (mean over seeds against the iteration), and the greedy-action shares."""
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for task, task_frame in frame.groupby("task"):
+        panels = [(column, title) for column, title in DIAGNOSTIC_PANELS if column in task_frame]
+        if not panels:
+            continue
+        figure, axes = plt.subplots(2, 3, figsize=(15, 7.5), squeeze=False)
+        variants = sorted(task_frame["variant"].unique())
+        colours = {variant: plt.get_cmap("tab10")(index % 10) for index, variant in enumerate(variants)}
+        for axis, (column, title) in zip(axes.flat, panels, strict=False):
+            for variant, rows in task_frame.groupby("variant"):
+                if rows[column].notna().sum() == 0:
+                    continue
+                mean = rows.groupby("train/iteration")[column].mean()
+                axis.plot(mean.index, mean.to_numpy(), color=colours[variant], label=variant, marker="o", markersize=2)
+            axis.set_title(title, fontsize=9)
+            axis.set_xlabel("iteration")
+            axis.grid(alpha=0.3)
+        for axis in list(axes.flat)[len(panels) :]:
+            axis.axis("off")
+        handles, labels = axes.flat[0].get_legend_handles_labels()
+        figure.legend(handles, labels, fontsize=7, loc="center right")
+        figure.suptitle(f"{task}: do the labels stick? (mean over seeds)")
+        figure.tight_layout(rect=(0, 0, 0.84, 1))
+        path = out / f"diagnostics_{task}{suffix}.png"
+        figure.savefig(path, dpi=100)
+        plt.close(figure)
+        written.append(path)
+
+        greedy = [column for column in task_frame.columns if column.startswith("diagnostics/greedy_")]
+        labelled = [
+            variant for variant in variants if task_frame.loc[task_frame["variant"] == variant, greedy].notna().any().any()
+        ]
+        if not greedy or not labelled:
+            continue
+        figure, axes = plt.subplots(1, len(labelled), figsize=(3.2 * len(labelled), 3.4), squeeze=False, sharey=True)
+        for axis, variant in zip(axes.flat, labelled, strict=True):
+            shares = task_frame[task_frame["variant"] == variant].groupby("train/iteration")[greedy].mean().fillna(0.0)
+            names = [column.removeprefix("diagnostics/greedy_") for column in greedy]
+            axis.stackplot(shares.index, shares.to_numpy().T, labels=names)
+            axis.set_title(variant, fontsize=8)
+            axis.set_xlabel("iteration")
+            axis.set_ylim(0, 1)
+        axes.flat[0].set_ylabel("greedy action share, newest iteration")
+        handles, labels = axes.flat[0].get_legend_handles_labels()
+        figure.legend(handles, labels, fontsize=7, loc="upper right")
+        figure.tight_layout(rect=(0, 0, 0.9, 1))
+        path = out / f"greedy_actions_{task}{suffix}.png"
+        figure.savefig(path, dpi=100)
+        plt.close(figure)
+        written.append(path)
+    return written
+
+
+def diagnostics_table(frame: pd.DataFrame) -> str:
+    """Markdown: per variant, the diagnostics of the last iteration (mean over seeds)."""
+    columns = [column for column, _ in DIAGNOSTIC_PANELS if column in frame]
+    if not columns:
+        return ""
+    last = frame[frame["train/iteration"] == frame.groupby(["variant", "seed", "task"])["train/iteration"].transform("max")]
+    short = [column.removeprefix("diagnostics/") for column in columns]
+    lines = ["| task | variant | iteration | " + " | ".join(short) + " |", "|---" * (3 + len(columns)) + "|"]
+    for (task, variant), rows in sorted(last.groupby(["task", "variant"])):
+        values = " | ".join("" if rows[c].isna().all() else f"{rows[c].mean():.2f}" for c in columns)
+        lines.append(f"| {task} | {variant} | {rows['train/iteration'].mean():.0f} | {values} |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("csv", type=pathlib.Path)
     parser.add_argument("--out", type=pathlib.Path, default=None, help="folder for the PNG figures")
     parser.add_argument("--table", action="store_true", help="print a markdown table")
     parser.add_argument("--suffix", default="", help="added to the figure names: benchmark_<task><suffix>.png")
+    parser.add_argument(
+        "--diagnostics", action="store_true", help="also draw (with --out) and tabulate (with --table) the diagnostics"
+    )
     args = parser.parse_args(argv)
     frame = load(args.csv)
     if args.out is not None:
         for path in plot(frame, args.out, args.suffix):
             print(f"wrote {path}")
+    diagnostics = load_diagnostics(args.csv) if args.diagnostics else None
+    if args.out is not None and diagnostics is not None:
+        for path in plot_diagnostics(diagnostics, args.out, args.suffix):
+            print(f"wrote {path}")
     if args.table:
         print(table(frame))
+        if diagnostics is not None:
+            print(diagnostics_table(diagnostics))
 
 
 if __name__ == "__main__":

@@ -36,10 +36,21 @@ def test_smoke_mode_runs_every_algorithm_and_resumes(tmp_path):
     assert "0 to run" in run(str(BENCHMARKS / "run.py"), "--mode", "smoke", "--out", str(out))
     assert out.read_text() == before
 
+    # Each trained run leaves its SB3 CSV log, one row per iteration with the diagnostics (DQN: none).
+    icopro_log = tmp_path / "smoke_logs" / "cartpole-zero_icopro_expert_200_0" / "progress.csv"
+    with open(icopro_log, newline="") as file:
+        log_rows = [row for row in csv.DictReader(file) if row["train/iteration"]]
+    assert [row["train/iteration"] for row in log_rows] == ["1", "2"]
+    assert all(0 <= float(row["diagnostics/label_agreement_after_propagation"]) <= 1 for row in log_rows)
+    assert (tmp_path / "smoke_logs" / "cartpole-zero_dqn_expert_200_0" / "progress.csv").exists()
+
     figures = tmp_path / "figures"
-    table = run(str(BENCHMARKS / "plot.py"), str(out), "--out", str(figures), "--table")
+    table = run(str(BENCHMARKS / "plot.py"), str(out), "--out", str(figures), "--table", "--diagnostics")
     assert (figures / "benchmark_cartpole-zero.png").stat().st_size > 10_000
+    assert (figures / "diagnostics_cartpole-zero.png").stat().st_size > 10_000
+    assert (figures / "greedy_actions_cartpole-zero.png").stat().st_size > 10_000
     assert all(f"| {name}" in table for name in ("icopro (expert)", "dqn", "pvp (expert)", "labeler (expert)"))
+    assert "| cartpole-zero | icopro (expert) | 2 |" in table  # the diagnostics table, at the last iteration
 
 
 def test_interrupted_run_is_made_again(tmp_path):
