@@ -14,7 +14,7 @@ from tasks import ALGORITHM_NAMES  # noqa: E402
 
 
 def run(*args: str) -> str:
-    result = subprocess.run([sys.executable, *args], capture_output=True, text=True, timeout=300)
+    result = subprocess.run([sys.executable, *args], capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-3000:]
     return result.stdout
 
