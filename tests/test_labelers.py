@@ -183,12 +183,16 @@ def test_q_values_of_a_scripted_expert():
 def test_preferred_actions():
     query = make_query(Q_TABLE, AGENT)
     oracle = OracleLabeler(QTableModel())
-    np.testing.assert_array_equal(oracle.preferred_actions(query), [0, 1, 0, 2, 0])
+    # Step 4 is a tie (the oracle values the agent's action 1 as highly as its own 0): the agent's action stands.
+    np.testing.assert_array_equal(oracle.preferred_actions(query), [0, 1, 0, 2, 1])
+    # Without values (correct_by="earliest" asks for none) every differing action is a disagreement.
+    strict = OracleLabeler(QTableModel(), correct_by="earliest")
+    np.testing.assert_array_equal(strict.preferred_actions(query), [0, 1, 0, 2, 0])
     # Wrappers say what their base thinks: no noise, whatever the budget.
     noisy = NoisyLabeler(oracle, 1.0, n_actions=3, seed=0)
-    np.testing.assert_array_equal(noisy.preferred_actions(query), [0, 1, 0, 2, 0])
+    np.testing.assert_array_equal(noisy.preferred_actions(query), [0, 1, 0, 2, 1])
     spent = BudgetedLabeler(PartialLabeler(noisy, 0.0), max_labels=0)
-    np.testing.assert_array_equal(spent.preferred_actions(query), [0, 1, 0, 2, 0])
+    np.testing.assert_array_equal(spent.preferred_actions(query), [0, 1, 0, 2, 1])
     np.testing.assert_array_equal(OracleLabeler(CartPoleExpert()).preferred_actions(queries(1)[0]), [0] * 5)
     assert ScriptedLabeler(lambda q: Correction()).preferred_actions(query) is None
     assert NoisyLabeler(ScriptedLabeler(lambda q: Correction()), 0.5, n_actions=3).preferred_actions(query) is None
@@ -201,7 +205,7 @@ def test_preferred_actions_after_label_do_not_ask_the_oracle_again():
     oracle.label(batch)
     assert expert.evaluated == 3 * len(Q_TABLE)  # actions and values from one evaluation per state
     for query in batch:
-        np.testing.assert_array_equal(oracle.preferred_actions(query), [0, 1, 0, 2, 0])
+        np.testing.assert_array_equal(oracle.preferred_actions(query), [0, 1, 0, 2, 1])
     assert expert.evaluated == 3 * len(Q_TABLE)
     # A query with the same key but other states (a new run, a test) is not mistaken for the cached one.
     other = make_query(Q_TABLE[::-1], AGENT, segment_index=0)

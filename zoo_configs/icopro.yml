@@ -49,7 +49,7 @@ sb3_icopro/HighwayProxy-v0: &highway
   env_kwargs:
     proxy: lane_change
   n_timesteps: 150000
-  policy: MlpPolicy  # reference: "highwayMLP", sizes not given; SB3's default 64x64 here
+  policy: DuelingMlpPolicy  # the reference's highway network: a 128-128 trunk, 128-unit value and advantage streams
   steps_per_iteration: 1000
   segment_length: 10
   queries_per_iteration: 10
@@ -57,7 +57,10 @@ sb3_icopro/HighwayProxy-v0: &highway
   n_steps: 20
   batch_size: 128
   learning_rate: !!float 1e-4
-  finetune_learning_rate: !!float 1e-4
+  # The reference's 1e-4 leaves highway's finetune phase short of its 0.98 target within 500 epochs (63-64%);
+  # 1e-3 reaches it (docs/results.md, "highway-fast, 20k steps").
+  finetune_learning_rate: !!float 1e-3
+  finetune_max_epochs: 1000
   buffer_size: 150000  # the whole run (the propagation window is 100 x 1000)
   labeled_buffer_size: 15000  # 150 iterations x 10 queries x 10 steps
   # The reference labels with a Rainbow agent trained on the true reward. Here: the rule-based driver of

@@ -31,7 +31,7 @@ sb3_icopro/HighwayProxy-v0: &highway
   env_kwargs:
     proxy: lane_change
   n_timesteps: 150000
-  policy: MlpPolicy  # reference: "highwayMLP", sizes not given; SB3's default 64x64 here
+  policy: DuelingMlpPolicy  # the reference's highway network: a 128-128 trunk, 128-unit value and advantage streams
   steps_per_iteration: 1000
   segment_length: 10
   queries_per_iteration: 10

@@ -164,11 +164,18 @@ class OracleLabeler(Labeler):
         return [self._correct(query, opinion) for query, opinion in zip(queries, opinions, strict=True)]
 
     def preferred_actions(self, query: Query) -> np.ndarray:
-        """The oracle's action in each state of ``query`` (T,), whether or not :meth:`label` would correct it.
+        """The action the oracle would take in each state of ``query`` (T,), whether or not :meth:`label` corrects it.
 
-        The oracle is not asked again about a query of the last :meth:`label` call.
+        Where the oracle has values and values the agent's action as highly as its own (a tie, ``q_diff <= 0``),
+        the agent's action: the oracle would not correct it, so it does not count as a disagreement. The oracle is
+        not asked again about a query of the last :meth:`label` call.
         """
-        return self._opinion(query).actions
+        opinion = self._opinion(query)
+        if opinion.values is None:
+            return opinion.actions
+        steps = np.arange(len(query))
+        q_diff = opinion.values[steps, opinion.actions] - opinion.values[steps, query.actions]
+        return np.where(q_diff > 0, opinion.actions, query.actions)
 
     def _opinion(self, query: Query) -> _Opinion:
         key = query_key(query)
