@@ -124,10 +124,10 @@ KEY_PARTS = ("task", "algo", "labeler", "budget", "seed")
 
 # (column, title) of the panels of the diagnostics figure; each is drawn where the logs have it.
 DIAGNOSTIC_PANELS = (
-    ("diagnostics/label_agreement_corrections_after_finetune", "corrections kept: after finetune"),
-    ("diagnostics/label_agreement_corrections_after_propagation", "corrections kept: after propagation"),
-    ("diagnostics/label_agreement_all_good_after_propagation", '"all good" labels kept: after propagation'),
-    ("diagnostics/label_margin_corrections_after_propagation", "margin of corrections after propagation (Q units)"),
+    ("diagnostics/finetune_agreement_corrections", "corrections kept: after finetune"),
+    ("diagnostics/propagation_agreement_corrections", "corrections kept: after propagation"),
+    ("diagnostics/propagation_agreement_all_good", '"all good" labels kept: after propagation'),
+    ("diagnostics/propagation_margin_corrections", "margin of corrections after propagation (Q units)"),
     ("diagnostics/labeler_disagreement", "queried states where the labeler disagrees"),
     ("diagnostics/corrected_share", "queried states corrected"),
 )

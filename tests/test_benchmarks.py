@@ -41,7 +41,7 @@ def test_smoke_mode_runs_every_algorithm_and_resumes(tmp_path):
     with open(icopro_log, newline="") as file:
         log_rows = [row for row in csv.DictReader(file) if row["train/iteration"]]
     assert [row["train/iteration"] for row in log_rows] == ["1", "2"]
-    assert all(0 <= float(row["diagnostics/label_agreement_after_propagation"]) <= 1 for row in log_rows)
+    assert all(0 <= float(row["diagnostics/propagation_agreement"]) <= 1 for row in log_rows)
     assert (tmp_path / "smoke_logs" / "cartpole-zero_dqn_expert_200_0" / "progress.csv").exists()
 
     figures = tmp_path / "figures"

@@ -1,14 +1,19 @@
 """Diagnostics of whether the labels stick: computed by hand on tiny cases, and logged once per iteration."""
 
+import io
+
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
 from conftest import SMALL_ICOPRO, ScriptedLabeler, cartpole_zero_proxy
 from gymnasium import spaces
+from stable_baselines3.common.logger import HumanOutputFormat, Logger
 
 from sb3_icopro import DQfD, ICoPro
 from sb3_icopro.common.diagnostics import action_log_names, action_shares, disagreement_share, label_fit
 from sb3_icopro.common.labeled_buffer import LabeledBuffer
+from sb3_icopro.envs import ProxyRewardWrapper, zero_reward
 from sb3_icopro.labelers import Correction, Labeler, Query
 
 # Q-values of four one-dimensional states 0..3, three actions.
@@ -43,8 +48,8 @@ def test_label_fit_by_hand():
     assert fit.agreement_all_good == pytest.approx(2 / 3)
     assert fit.margin == pytest.approx((1.0 - 0.5 + 3.0 + 0.1 - 0.1) / 5)
     assert fit.margin_corrections == pytest.approx((1.0 - 0.5) / 2)
-    logged = fit.as_dict("_after_x")
-    assert logged["label_agreement_corrections_after_x"] == pytest.approx(0.5)
+    logged = fit.as_dict("x")
+    assert logged["x_agreement_corrections"] == pytest.approx(0.5)
 
 
 def test_label_fit_leaves_out_kinds_that_are_absent():
@@ -80,8 +85,8 @@ class PreferringLabeler(Labeler):
 
 
 DIAGNOSTIC_KEYS = {
-    "diagnostics/label_agreement_after_propagation",
-    "diagnostics/label_margin_after_propagation",
+    "diagnostics/propagation_agreement",
+    "diagnostics/propagation_margin",
     "diagnostics/corrected_share",
     "diagnostics/labeler_disagreement",
     "diagnostics/greedy_action_0",
@@ -96,13 +101,13 @@ def test_icopro_logs_diagnostics_every_iteration(recording_logger):
     model.learn(600, log_interval=None)  # no episode-based dumps: only the one per iteration
     assert len(writer.records) == 3
     for record in writer.records:
-        assert DIAGNOSTIC_KEYS | {"diagnostics/label_agreement_after_finetune"} <= record.keys()
+        assert DIAGNOSTIC_KEYS | {"diagnostics/finetune_agreement"} <= record.keys()
         assert record["diagnostics/greedy_action_0"] + record["diagnostics/greedy_action_1"] == pytest.approx(1.0)
-        assert 0.0 <= record["diagnostics/label_agreement_after_propagation"] <= 1.0
+        assert 0.0 <= record["diagnostics/propagation_agreement"] <= 1.0
     # The logged fit is the model's own: recompute it at the end.
     fit = label_fit(model.q_net, model.labeled_buffer)
     assert fit is not None
-    assert writer.records[-1]["diagnostics/label_agreement_after_propagation"] == pytest.approx(fit.agreement)
+    assert writer.records[-1]["diagnostics/propagation_agreement"] == pytest.approx(fit.agreement)
     # Each segment has one correction and the labeler disagrees wherever the agent did not take action 0.
     last = writer.records[-1]
     assert last["diagnostics/labeler_disagreement"] >= last["diagnostics/corrected_share"] > 0
@@ -114,7 +119,7 @@ def test_baselines_log_diagnostics_and_the_switch_turns_them_off(recording_logge
     model.set_logger(logger)
     model.learn(400, log_interval=None)
     assert writer.keys >= DIAGNOSTIC_KEYS
-    assert "diagnostics/label_agreement_after_finetune" not in writer.keys
+    assert "diagnostics/finetune_agreement" not in writer.keys
 
     logger_off, writer_off = type(logger)(folder=None, output_formats=[type(writer)()]), None
     model = ICoPro(
@@ -133,3 +138,22 @@ def test_baselines_log_diagnostics_and_the_switch_turns_them_off(recording_logge
 
 def _no_finetune(params: dict) -> dict:
     return {key: value for key, value in params.items() if not key.startswith("finetune")}
+
+
+def test_every_diagnostics_key_fits_sb3_stdout_logger():
+    # SB3's human-readable output (verbose=1, rl-zoo3's train) refuses keys whose shortened names collide.
+    output = io.StringIO()
+    logger = Logger(folder=None, output_formats=[HumanOutputFormat(output)])
+    env = gym.make("CartPole-v1")
+    # Corrects the first state of every segment, and says "all good" to none: every kind of label is there.
+    answers = iter([Correction({0: 0}), Correction({})] * 20)
+    labeler = ScriptedLabeler(lambda query: next(answers))
+    model = ICoPro("MlpPolicy", ProxyRewardWrapper(env, zero_reward), labeler=labeler, seed=0, **SMALL_ICOPRO)
+    model.set_logger(logger)
+    model.learn(400, log_interval=None)
+    lines = output.getvalue().splitlines()
+    shown = {line.strip("| ").split(" ")[0] for line in lines}
+    expected = {f"{phase}_{name}" for phase in ("finetune", "propagation") for name in ("agreement", "margin")}
+    expected |= {f"{key}_corrections" for key in expected} | {"propagation_agreement_all_good"}
+    assert expected <= shown
+    assert not [line for line in lines if "..." in line]  # nothing shortened

@@ -346,14 +346,14 @@ class CorrectiveDQN(DQN):
 
     # diagnostics ---------------------------------------------------------------------------------------------
     def log_label_fit(self, after: str) -> None:
-        """Record how the greedy policy fits the labels held, as ``diagnostics/label_*_after_<after>``."""
+        """Record how the greedy policy fits the labels held, as ``diagnostics/<after>_agreement`` and so on."""
         if not self.log_diagnostics:
             return
         self.policy.set_training_mode(False)
         fit = label_fit(self.q_net, self.labeled_buffer, self._vec_normalize_env)
         self.policy.set_training_mode(True)
         if fit is not None:
-            for key, value in fit.as_dict(suffix=f"_after_{after}").items():
+            for key, value in fit.as_dict(prefix=after).items():
                 self.logger.record(f"diagnostics/{key}", value)
 
     def log_greedy_actions(self) -> None:

@@ -36,16 +36,19 @@ class LabelFit:
     margin: float
     margin_corrections: float
 
-    def as_dict(self, suffix: str = "") -> dict[str, float]:
-        """Log key -> value, without the values that are ``nan`` (no labels of that kind)."""
+    def as_dict(self, prefix: str = "label") -> dict[str, float]:
+        """Log key -> value (``<prefix>_agreement``, ...), without the values that are ``nan`` (no labels of that kind).
+
+        Keys stay within the 33 characters SB3's stdout logger shows after a section name with a prefix of up to 11.
+        """
         values = {
-            "label_agreement": self.agreement,
-            "label_agreement_corrections": self.agreement_corrections,
-            "label_agreement_all_good": self.agreement_all_good,
-            "label_margin": self.margin,
-            "label_margin_corrections": self.margin_corrections,
+            "agreement": self.agreement,
+            "agreement_corrections": self.agreement_corrections,
+            "agreement_all_good": self.agreement_all_good,
+            "margin": self.margin,
+            "margin_corrections": self.margin_corrections,
         }
-        return {f"{key}{suffix}": value for key, value in values.items() if not np.isnan(value)}
+        return {f"{prefix}_{key}": value for key, value in values.items() if not np.isnan(value)}
 
 
 def _mean(values: np.ndarray) -> float:
