@@ -215,16 +215,23 @@ def plot_diagnostics(frame: pd.DataFrame, out: pathlib.Path, suffix: str = "") -
 
 
 def diagnostics_table(frame: pd.DataFrame) -> str:
-    """Markdown: per variant, the diagnostics of the last iteration (mean over seeds)."""
+    """Markdown: per variant, each diagnostic's last logged value (mean over seeds).
+
+    Query diagnostics stop with the queries (once the label budget is spent), so each value is the run's last one.
+    """
     columns = [column for column, _ in DIAGNOSTIC_PANELS if column in frame]
     if not columns:
         return ""
-    last = frame[frame["train/iteration"] == frame.groupby(["variant", "seed", "task"])["train/iteration"].transform("max")]
     short = [column.removeprefix("diagnostics/") for column in columns]
-    lines = ["| task | variant | iteration | " + " | ".join(short) + " |", "|---" * (3 + len(columns)) + "|"]
-    for (task, variant), rows in sorted(last.groupby(["task", "variant"])):
-        values = " | ".join("" if rows[c].isna().all() else f"{rows[c].mean():.2f}" for c in columns)
-        lines.append(f"| {task} | {variant} | {rows['train/iteration'].mean():.0f} | {values} |")
+    lines = ["| task | variant | iterations | " + " | ".join(short) + " |", "|---" * (3 + len(columns)) + "|"]
+    for (task, variant), rows in sorted(frame.groupby(["task", "variant"])):
+        runs = [run.sort_values("train/iteration") for _, run in rows.groupby("seed")]
+        cells = []
+        for column in columns:
+            last = [run[column].dropna().iloc[-1] for run in runs if run[column].notna().any()]
+            cells.append(f"{np.mean(last):.2f}" if last else "")
+        iterations = np.mean([run["train/iteration"].max() for run in runs])
+        lines.append(f"| {task} | {variant} | {iterations:.0f} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
