@@ -58,7 +58,7 @@ sb3_icopro/HighwayProxy-v0: &highway
   batch_size: 128
   learning_rate: !!float 1e-4
   # The reference's 1e-4 leaves highway's finetune phase short of its 0.98 target within 500 epochs (63-64%);
-  # 1e-3 reaches it (docs/results.md, "highway-fast, 20k steps").
+  # 1e-3 reaches it (docs/results.md, "highway-fast, 20,000 env steps").
   finetune_learning_rate: !!float 1e-3
   finetune_max_epochs: 1000
   buffer_size: 150000  # the whole run (the propagation window is 100 x 1000)
