@@ -34,6 +34,7 @@ sb3_icopro/HighwayProxy-v0: &highway
   policy: DuelingMlpPolicy  # the reference's highway network: a 128-128 trunk, 128-unit value and advantage streams
   steps_per_iteration: 1000
   segment_length: 10
+  segment_alignment: end  # the steps before a crash can be queried (docs/results.md, highway-fast 20k)
   queries_per_iteration: 10
   propagation_recent_iterations: 100
   n_steps: 20

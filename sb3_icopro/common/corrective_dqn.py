@@ -103,10 +103,11 @@ class CorrectiveDQN(DQN):
     :param steps_per_iteration: env steps collected per iteration, all envs together (reference: Atari 5000,
         highway 1000); must be a multiple of the number of envs
     :param segment_length: T, steps per query segment (reference: Atari 25, highway 10)
-    :param segment_alignment: how an episode's steps within an iteration are cut into segments: ``"end"``
-        (default) cuts back from the episode's end, so the steps just before a crash or a game over can be queried;
-        ``"start"`` cuts from its start (the only behaviour of sb3-icopro 0.1), leaving out the last
-        ``len % segment_length`` steps of every episode. See :func:`~sb3_icopro.common.segments.cut_segments`
+    :param segment_alignment: how an episode's steps within an iteration are cut into segments: ``"start"``
+        (default, sb3-icopro 0.1's cut) cuts from the episode's start, leaving out its last ``len % segment_length``
+        steps; ``"end"`` cuts back from its end, so the steps just before a crash or a game over can be queried
+        (better on highway, worse on CartPole with a noisy labeler: docs/results.md). See
+        :func:`~sb3_icopro.common.segments.cut_segments`
     :param queries_per_iteration: N_q, segments shown to the labeler per iteration (reference: Atari 20,
         highway 10); 0 trains from the labels already held
     :param max_labels: label budget: once the labeled buffer holds this many labels from queries, no more queries
@@ -158,7 +159,7 @@ class CorrectiveDQN(DQN):
         max_grad_norm: float = 50.0,
         steps_per_iteration: int = 1000,
         segment_length: int = 10,
-        segment_alignment: SegmentAlignment = "end",
+        segment_alignment: SegmentAlignment = "start",
         queries_per_iteration: int = 10,
         max_labels: int | None = None,
         labeled_buffer_size: int = 100_000,
