@@ -98,6 +98,18 @@ def _pong_expert(role: str) -> ScriptedExpert:
     return PongExpert(role=role)  # type: ignore[arg-type]
 
 
+def _freeway_env(seed: int, training: bool) -> VecEnv:
+    from sb3_icopro.envs.atari import make_atari_vec_env
+
+    return make_atari_vec_env("FreewayNoFrameskip-v4", seed=seed, training=training, ram_in_info=True)
+
+
+def _freeway_expert(role: str) -> ScriptedExpert:
+    from sb3_icopro.experts.freeway import FreewayExpert
+
+    return FreewayExpert(role=role)  # type: ignore[arg-type]
+
+
 TASKS: dict[str, Task] = {
     "cartpole-zero": Task(
         name="cartpole-zero",
@@ -180,6 +192,31 @@ TASKS: dict[str, Task] = {
         eval_episodes={"smoke": 1, "quick": 2, "full": 3, "long": 3},
         cost="PongNoFrameskip-v4, SmallAtariCNN on CPU, two runs sharing the cores: ~5 min per 30k-step run",
         # The 2013 DQN network: half of NatureCNN's time per gradient step on this CPU (docs/results.md).
+        policy_kwargs=dict(features_extractor_class=SmallAtariCNN),
+    ),
+    # Freeway: the proxy (the sign-clipped score) is the score itself, but it is sparse: a crossing takes ~45 UP
+    # steps through ten lanes of cars, so an epsilon-greedy agent seldom sees a reward at this scale. Episodes are
+    # whole games (2,048 agent steps); one iteration is about one game.
+    "freeway": Task(
+        name="freeway",
+        make_env=_freeway_env,
+        make_expert=_freeway_expert,
+        policy="CnnPolicy",
+        hyperparams=dict(
+            steps_per_iteration=2048,
+            segment_length=25,
+            queries_per_iteration=20,
+            propagation_recent_iterations=5,
+            n_steps=20,
+            buffer_size=30_000,
+            labeled_buffer_size=20_000,
+            finetune_max_epochs=200,
+            gradient_steps=100,
+        ),
+        timesteps={"smoke": 2048, "quick": 6144, "full": 30_720, "long": 61_440},
+        eval_every={"smoke": 2048, "quick": 2048, "full": 10_240, "long": 10_240},
+        eval_episodes={"smoke": 1, "quick": 1, "full": 2, "long": 2},
+        cost="FreewayNoFrameskip-v4, SmallAtariCNN on CPU",
         policy_kwargs=dict(features_extractor_class=SmallAtariCNN),
     ),
 }
