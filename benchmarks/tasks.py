@@ -260,7 +260,7 @@ ICOPRO_ONLY = {
 }
 
 
-LABELERS = ("expert", "noisy", "expert-earliest")
+LABELERS = ("expert", "noisy", "expert-earliest", "expert-3")
 
 
 def make_labeler(name: str, expert: ScriptedExpert, n_actions: int, seed: int) -> Labeler:
@@ -268,11 +268,16 @@ def make_labeler(name: str, expert: ScriptedExpert, n_actions: int, seed: int) -
 
     ``expert``: the scripted expert, correcting the state of largest value gap where the expert has values (the
     reference's rule), else the earliest disagreement; ``noisy``: the same, 30% of corrections random;
-    ``expert-earliest``: the expert correcting the earliest disagreement (sb3-icopro 0.1's rule for scripted experts).
+    ``expert-earliest``: the expert correcting the earliest disagreement (sb3-icopro 0.1's rule for scripted experts);
+    ``expert-3``: the expert correcting up to three states per segment (the three largest value gaps).
     """
     if name not in LABELERS:
         raise ValueError(f"Unknown labeler {name!r}: expected one of {LABELERS}")
-    oracle = OracleLabeler(expert, corrections_per_segment=1, correct_by="earliest" if name == "expert-earliest" else "q_diff")
+    oracle = OracleLabeler(
+        expert,
+        corrections_per_segment=3 if name == "expert-3" else 1,
+        correct_by="earliest" if name == "expert-earliest" else "q_diff",
+    )
     if name == "noisy":
         from sb3_icopro.labelers import NoisyLabeler
 
