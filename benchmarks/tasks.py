@@ -241,6 +241,7 @@ ALGOS: dict[str, Algo] = {
     "icopro-start-cut": Algo(ICoPro, {"segment_alignment": "start"}),
     "icopro-ft-lr-1e-4": Algo(ICoPro, {"finetune_learning_rate": 1e-4}),
     "icopro-10-queries": Algo(ICoPro, {"queries_per_iteration": 10}),
+    "icopro-60-queries": Algo(ICoPro, {"queries_per_iteration": 60}),
     "icopro-mlp-64": Algo(ICoPro, {"policy": "MlpPolicy"}),
     "dqfd": Algo(DQfD),
     "pvp": Algo(PVP),
