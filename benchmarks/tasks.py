@@ -243,6 +243,8 @@ ALGOS: dict[str, Algo] = {
     "icopro-10-queries": Algo(ICoPro, {"queries_per_iteration": 10}),
     "icopro-60-queries": Algo(ICoPro, {"queries_per_iteration": 60}),
     "icopro-mlp-64": Algo(ICoPro, {"policy": "MlpPolicy"}),
+    # Corrections get half the label losses' weight, however many "all good" labels there are.
+    "icopro-balanced": Algo(ICoPro, {"correction_share": 0.5}),
     "dqfd": Algo(DQfD),
     "pvp": Algo(PVP),
     "rlif": Algo(RLIF, {"n_steps": 1}),
@@ -253,6 +255,7 @@ LABELER_AS_POLICY = "labeler"
 ALGORITHM_NAMES = (*ALGOS, LABELER_AS_POLICY)
 
 ICOPRO_ONLY = {
+    "correction_share",
     "use_finetune",
     "use_pseudo_labels",
     "finetune_max_epochs",

@@ -133,6 +133,36 @@ def test_finetune_reaches_the_target_accuracy(recording_logger):
     assert np.mean(predicted == labels) >= 0.95
 
 
+def test_correction_share_makes_finetune_fit_corrections_among_many_all_good_labels(recording_logger):
+    # 285 "all good" labels say action 0; 15 corrections say action 1 where obs[0] > 0.8. The plain accuracy of
+    # "always 0" is 95%, above a 0.9 target, so the reference stops at once; weighting corrections at half the
+    # loss must keep training until the corrections are fit.
+    rng = np.random.default_rng(0)
+    all_good = rng.uniform(-1, 0.8, (285, 4)).astype(np.float32)
+    corrected = rng.uniform(-1, 1, (15, 4)).astype(np.float32)
+    corrected[:, 0] = rng.uniform(0.85, 1.0, 15)
+    fits = {}
+    for share in (None, 0.5):
+        logger, writer = recording_logger
+        model = make_model(
+            queries_per_iteration=0,
+            finetune_max_epochs=2000,
+            finetune_learning_rate=1e-3,
+            finetune_target_accuracy=0.9,
+            correction_share=share,
+        )
+        model.set_logger(logger)
+        model.labeled_buffer.add(all_good, np.zeros(285, np.int64), is_correction=np.zeros(285, np.int64))
+        model.labeled_buffer.add(corrected, np.ones(15, np.int64), is_correction=np.ones(15, np.int64))
+        with th.no_grad():  # start from "always 0", as an agent whose own action floods the labels
+            model.q_net.q_net[-1].bias.copy_(th.tensor([5.0, 0.0]))
+        model.finetune_phase()
+        with th.no_grad():
+            fits[share] = float(np.mean(model.q_net(th.as_tensor(corrected)).argmax(dim=1).numpy() == 1))
+    assert fits[None] < 0.5
+    assert fits[0.5] >= 0.9
+
+
 def batch_at(model, positions, envs):
     order = np.argsort(envs, kind="stable")
     positions, envs = positions[order], envs[order]
@@ -220,6 +250,7 @@ def test_multi_input_policy():
         ({"segment_length": 300}, "longer than an iteration"),
         ({"buffer_size": 100}, "must exceed steps_per_iteration"),
         ({"queries_per_iteration": -1}, "queries_per_iteration must be >= 0"),
+        ({"correction_share": 1.5}, "correction_share must be None or lie in"),
     ],
 )
 def test_bad_hyperparameters_are_rejected(kwargs, message):

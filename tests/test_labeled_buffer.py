@@ -19,6 +19,21 @@ def test_add_get_and_capacity_is_all_or_nothing():
     assert actions.tolist() == [0, 1, 2] and obs.shape == (3, 3)
 
 
+def test_balance_weights_give_corrections_their_share_and_average_one():
+    buffer = make_buffer(capacity=10)
+    assert buffer.balance_weights(np.arange(0), 0.5) is None  # empty
+    buffer.add(np.zeros((8, 3), np.float32), np.zeros(8, np.int64), is_correction=np.zeros(8, np.int64))
+    assert buffer.balance_weights(np.arange(8), 0.5) is None  # no corrections: nothing to balance
+    buffer.add(np.zeros((2, 3), np.float32), np.ones(2, np.int64), is_correction=np.ones(2, np.int64))
+    assert buffer.balance_weights(np.arange(10), None) is None
+    weights = buffer.balance_weights(np.arange(10), 0.5)
+    assert weights is not None
+    assert np.allclose(weights[8:].numpy(), 0.5 * 10 / 2) and np.allclose(weights[:8].numpy(), 0.5 * 10 / 8)
+    assert np.isclose(float(weights.mean()), 1.0) and np.isclose(float(weights[8:].sum() / weights.sum()), 0.5)
+    # The labels' own proportion (2 of 10) gives every label weight 1.
+    assert np.allclose(buffer.balance_weights(np.array([0, 9, 9]), 0.2).numpy(), 1.0)
+
+
 def test_rejects_actions_outside_the_space():
     buffer = make_buffer()
     with pytest.raises(ValueError, match=r"0\.\.3"):

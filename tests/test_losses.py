@@ -15,6 +15,13 @@ def test_margin_loss_by_hand():
     assert th.isclose(large_margin_loss(q, labels, 0.1), th.tensor((1.1 + 0.05) / 2))
 
 
+def test_weighted_margin_loss_by_hand():
+    q = th.tensor([[1.0, 2.0, 0.0], [3.0, 1.0, 2.95]])
+    # Per-state losses 1.1 and 0.05 (see above), weighted 0.5 and 1.5.
+    loss = large_margin_loss(q, th.tensor([0, 0]), 0.1, weights=th.tensor([0.5, 1.5]))
+    assert th.isclose(loss, th.tensor((0.5 * 1.1 + 1.5 * 0.05) / 2))
+
+
 def test_margin_loss_zero_when_label_wins_by_margin():
     q = th.tensor([[5.0, 4.0, 4.5]])
     assert large_margin_loss(q, th.tensor([0]), 0.5) == 0

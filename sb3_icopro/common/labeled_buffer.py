@@ -189,9 +189,34 @@ class LabeledBuffer:
 
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> tuple[th.Tensor | dict[str, th.Tensor], th.Tensor]:
         """A batch of labels drawn uniformly with replacement."""
+        return self.get(self.sample_indices(batch_size), env)
+
+    def sample_indices(self, batch_size: int) -> np.ndarray:
+        """Indices of ``batch_size`` labels drawn uniformly with replacement."""
         if self.size == 0:
             raise ValueError("Cannot sample from an empty labeled buffer")
-        return self.get(np.random.randint(0, self.size, size=batch_size), env)
+        return np.random.randint(0, self.size, size=batch_size)
+
+    def balance_weights(self, indices: np.ndarray, correction_share: float | None) -> th.Tensor | None:
+        """Loss weights that give corrections ``correction_share`` of the labels' total weight.
+
+        With ``C`` corrections and ``G`` "all good" labels among ``N = C + G``, a correction weighs
+        ``correction_share * N / C`` and an "all good" label ``(1 - correction_share) * N / G``, so the weights
+        average 1 over the buffer and an epoch's loss is the two kinds' losses mixed in that proportion.
+
+        :param indices: the labels of a batch
+        :param correction_share: in [0, 1]; None: every label weighs 1 (the reference)
+        :return: (len(indices),) weights on the buffer's device, or None when every weight would be 1
+        """
+        n_corrections = self.n_corrections
+        n_all_good = self.size - n_corrections
+        if correction_share is None or n_corrections == 0 or n_all_good == 0:
+            return None
+        is_correction = self.is_correction[indices] == 1  # type: ignore[attr-defined]
+        weights = np.where(
+            is_correction, correction_share * self.size / n_corrections, (1 - correction_share) * self.size / n_all_good
+        )
+        return th.as_tensor(weights, dtype=th.float32, device=self.device)
 
     def shuffled_batches(self, batch_size: int) -> Iterator[np.ndarray]:
         """Index batches of one shuffled epoch over all labels."""

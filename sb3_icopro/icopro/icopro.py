@@ -40,6 +40,10 @@ class ICoPro(CorrectiveDQN):
     :param margin: the large-margin gap, in units of Q. The reference uses 0.05 on C51's [-10, 10] support
         (0.25% of the value range); with expected Q and rewards in [-1, 1], values span about +-1/(1-gamma) = +-100,
         so 0.5 keeps that proportion
+    :param correction_share: the share of the label losses' weight (finetune, and the propagation's label term)
+        that goes to corrections, the rest to "all good" labels; the finetune phase's accuracy is weighted the same
+        way. None (default, reference): every label weighs the same, so where most segments are "all good" the
+        agent's own actions flood the labels (e.g. UP on Freeway: docs/results.md)
     :param _init_setup_model: build the networks now
     :param kwargs: the parameters of :class:`~sb3_icopro.common.corrective_dqn.CorrectiveDQN`
     """
@@ -57,6 +61,7 @@ class ICoPro(CorrectiveDQN):
         use_pseudo_labels: bool = True,
         use_td: bool = True,
         margin: float = 0.5,
+        correction_share: float | None = None,
         _init_setup_model: bool = True,
         **kwargs: Any,
     ) -> None:
@@ -70,6 +75,7 @@ class ICoPro(CorrectiveDQN):
         self.use_pseudo_labels = use_pseudo_labels
         self.use_td = use_td
         self.margin = margin
+        self.correction_share = correction_share
         self.n_finetune_updates = 0
         if _init_setup_model:
             self._setup_model()
@@ -82,6 +88,8 @@ class ICoPro(CorrectiveDQN):
             raise ValueError(f"finetune_max_epochs must be >= 1, got {self.finetune_max_epochs}")
         if self.margin < 0:
             raise ValueError(f"margin must be >= 0, got {self.margin}")
+        if self.correction_share is not None and not 0.0 <= self.correction_share <= 1.0:
+            raise ValueError(f"correction_share must be None or lie in [0, 1], got {self.correction_share}")
         if not (self.use_td or self.label_weight > 0 or (self.use_pseudo_labels and self.pseudo_label_weight > 0)):
             raise ValueError("The propagation phase has no loss term: enable use_td, label_weight or pseudo-labels")
 
@@ -109,16 +117,19 @@ class ICoPro(CorrectiveDQN):
         losses: list[float] = []
         while epoch < self.finetune_max_epochs and accuracy < self.finetune_target_accuracy:
             epoch += 1
-            n_correct, losses = 0, []
+            weight_correct, weight_total, losses = 0.0, 0.0, []
             for indices in labels.shuffled_batches(self.batch_size):
                 observations, label_actions = labels.get(indices, self._vec_normalize_env)
+                weights = labels.balance_weights(indices, self.correction_share)
                 q_values = self.q_net(observations)
-                loss = large_margin_loss(q_values, label_actions, self.margin)
-                n_correct += int((q_values.argmax(dim=1) == label_actions).sum())
+                loss = large_margin_loss(q_values, label_actions, self.margin, weights)
+                correct = (q_values.argmax(dim=1) == label_actions).float()
+                weight_correct += float(correct.sum() if weights is None else (correct * weights).sum())
+                weight_total += float(len(indices) if weights is None else weights.sum())
                 losses.append(loss.item())
                 self._gradient_step(optimizer, loss)
                 self.n_finetune_updates += 1
-            accuracy = n_correct / len(labels)
+            accuracy = weight_correct / weight_total
         self.logger.record("train/finetune_loss", float(np.mean(losses)))
         self.logger.record("train/finetune_accuracy", accuracy)
         self.logger.record("train/finetune_epochs", epoch)
@@ -140,9 +151,13 @@ class ICoPro(CorrectiveDQN):
         return terms
 
     def label_margin_loss(self) -> th.Tensor:
-        """The large-margin loss on ``batch_size`` labels drawn with replacement from the labeled buffer."""
-        observations, label_actions = self.labeled_buffer.sample(self.batch_size, self._vec_normalize_env)
-        return large_margin_loss(self.q_net(observations), label_actions, self.margin)
+        """The large-margin loss on ``batch_size`` labels drawn with replacement from the labeled buffer (weighted by
+        ``correction_share`` when set)."""
+        labels = self.labeled_buffer
+        indices = labels.sample_indices(self.batch_size)
+        observations, label_actions = labels.get(indices, self._vec_normalize_env)
+        weights = labels.balance_weights(indices, self.correction_share)
+        return large_margin_loss(self.q_net(observations), label_actions, self.margin, weights)
 
     def pseudo_labels(self, batch: PropagationBatch) -> th.Tensor:
         """a^TGT = argmax_a Q_target(s, a); a labeled transition's stored label replaces it."""
