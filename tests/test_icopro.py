@@ -142,8 +142,8 @@ def test_correction_share_makes_finetune_fit_corrections_among_many_all_good_lab
     corrected = rng.uniform(-1, 1, (15, 4)).astype(np.float32)
     corrected[:, 0] = rng.uniform(0.85, 1.0, 15)
     fits = {}
+    logger, _ = recording_logger
     for share in (None, 0.5):
-        logger, writer = recording_logger
         model = make_model(
             queries_per_iteration=0,
             finetune_max_epochs=2000,
