@@ -89,3 +89,20 @@ def test_cost_benchmark_reports_ratios(tmp_path):
         "propagation_phase",
     }
     assert report["ratio_icopro_over_dqn"]["seconds_per_gradient_step"] > 0
+
+
+def test_every_task_env_and_labeler_work_together():
+    """Each task's training env gives its labeler what it needs (e.g. the RAM of Atari games) to act on its steps."""
+    import numpy as np
+    from tasks import TASKS
+
+    for name, task in TASKS.items():
+        env = task.make_env(0, True)
+        expert = task.make_expert("labeler")
+        observations = env.reset()
+        for _ in range(6):
+            observations, _, _, infos = env.step(np.array([env.action_space.sample()]))
+        actions, _ = expert.predict(observations, infos=infos)
+        actions = np.atleast_1d(actions)
+        assert actions.shape == (1,) and 0 <= int(actions[0]) < env.action_space.n, name
+        env.close()
