@@ -237,6 +237,9 @@ def test_config_entry_instantiates_and_steps(algo, key, tmp_path):
     assert isinstance(model, ALGOS[algo])
     for name in ("steps_per_iteration", "segment_length", "queries_per_iteration", "propagation_recent_iterations"):
         assert getattr(model, name) == entry[name]
+    for name in ("correction_share", "segment_alignment"):  # per-task settings, where an entry sets them
+        if name in entry:
+            assert getattr(model, name) == entry[name]
     if "labeler" in entry:
         assert isinstance(model.labeler, Labeler)
     env = model.get_env()

@@ -130,8 +130,11 @@ PongNoFrameskip-v4:
       model: {class: sb3_icopro.experts.pong.PongExpert}
       corrections_per_segment: 1
 
+# Freeway: most queried segments are "all good" (UP), which flood the labels; corrections (wait for a car) get half
+# of the label losses' weight, or the network never fits them (docs/results.md, "Freeway").
 FreewayNoFrameskip-v4:
   <<: *atari
+  correction_share: 0.5
   env_wrapper:
     - sb3_icopro.envs.atari.AtariProxyWrapper: {ram_in_info: true}
   eval_env_wrapper:
