@@ -106,3 +106,13 @@ def test_every_task_env_and_labeler_work_together():
         actions = np.atleast_1d(actions)
         assert actions.shape == (1,) and 0 <= int(actions[0]) < env.action_space.n, name
         env.close()
+
+
+def test_label_fit_reports_each_finetune_setting(tmp_path):
+    out = tmp_path / "fit.json"
+    run(str(BENCHMARKS / "label_fit.py"), "--task", "cartpole-zero", "--iterations", "2", "--epochs", "5", "--out", str(out))
+    report = json.loads(out.read_text())
+    assert report["labels"] == sum(report["correction_actions"]) + sum(report["all_good_actions"]) > 0
+    settings = {(fit["finetune_learning_rate"], fit["correction_share"]) for fit in report["fits"]}
+    assert settings == {(1e-4, None), (1e-4, 0.5), (1e-3, None), (1e-3, 0.5)}
+    assert all(0.0 <= fit["agreement"] <= 1.0 for fit in report["fits"])
