@@ -196,10 +196,106 @@ def test_salvage_copies_what_is_intact(tmp_path):
     connection.close()
     with LabelStore(path) as store, pytest.raises(LabelStoreCorruptError, match=f"label {victim} fails its checksum|of label"):
         list(store.labels())
-    counts = LabelStore.salvage(path, tmp_path / "salvaged.sqlite")
-    assert counts == {"answers": 11, "dropped": 1}
+    report = LabelStore.salvage(path, tmp_path / "salvaged.sqlite")
+    assert (report.answers, report.dropped, report.pages_missing) == (11, 1, 0)
+    assert report.lost_queries == (("r", 1, 1),)  # the answer with the zeroed observation
     salvaged = LabelStore(tmp_path / "salvaged.sqlite")
     assert salvaged.runs() == ["r"] and len(salvaged) == 27 - 6  # the lost answer was an "all good" segment of 6
+
+
+def _pages_of_rows(connection: sqlite3.Connection, table: str) -> dict[int, set[int]]:
+    """rowid -> the pages holding the row (its leaf page and overflow pages), from SQLite's own dbstat table.
+
+    dbstat lists a table's pages by their path in the b-tree: leaves in rowid order with their cell counts, and
+    each overflow page under the cell it continues.
+    """
+    stat = connection.execute("SELECT path, pageno, pagetype, ncell FROM dbstat WHERE name=? ORDER BY path", (table,))
+    leaves, overflow = [], {}
+    for path, page, kind, n_cells in stat:
+        if kind == "leaf":
+            leaves.append((path, page, n_cells))
+        elif kind == "overflow":
+            leaf, cell = path.rsplit("/", 1)
+            overflow.setdefault((leaf + "/", int(cell.split("+")[0], 16)), set()).add(page)
+    rowids = iter(row[0] for row in connection.execute(f"SELECT rowid FROM {table} ORDER BY rowid"))
+    return {next(rowids): {page, *overflow.get((path, cell), ())} for path, page, n in leaves for cell in range(n)}
+
+
+def _last_page_of_answers(path) -> dict[tuple[int, int], int]:
+    """(iteration, segment) -> the last page any row of the answer lies on (its row, labels, observations)."""
+    connection = sqlite3.connect(path)
+    pages = {table: _pages_of_rows(connection, table) for table in ("answers", "labels", "observations")}
+    last = {}
+    for answer_id, iteration, segment in connection.execute("SELECT id, iteration, segment_index FROM answers"):
+        rows = [pages["answers"][answer_id]]
+        for (label_id,) in connection.execute("SELECT id FROM labels WHERE answer_id=?", (answer_id,)):
+            rows.append(pages["labels"][label_id])
+            observations = connection.execute("SELECT rowid FROM observations WHERE label_id=?", (label_id,))
+            rows += [pages["observations"][rowid] for (rowid,) in observations]
+        last[(iteration, segment)] = max(max(row) for row in rows)
+    assert connection.execute("PRAGMA freelist_count").fetchone()[0] == 0
+    connection.close()
+    return last
+
+
+def test_salvage_recovers_every_answer_lying_in_the_whole_pages_of_a_truncated_store(tmp_path):
+    path = tmp_path / "labels.sqlite"
+    with LabelStore(path, run_id="r") as store:
+        for iteration in range(1, 16):
+            batch = [make_query(iteration, segment, length=20, shape=(100,)) for segment in range(len(ANSWERS))]
+            store.record(batch, ANSWERS, labeler_name="scripted")
+        original = {(a.iteration, a.segment_index): a.correction for a in store.answers()}
+        observations = {(lb.iteration, lb.segment_index, lb.step): lb.observation.tobytes() for lb in store.labels()}
+    assert len(original) == 60
+    last_page = _last_page_of_answers(path)
+    data = path.read_bytes()
+    page = 4096
+    cuts = {"1 byte": len(data) - 1, "1 page": len(data) - page, "10 pages": len(data) - 10 * page, "half": len(data) // 2}
+    cuts.update({f"byte {cut}": cut for cut in np.random.default_rng(0).integers(10 * page, len(data), 3).tolist()})
+    figures = {}
+    for name, cut in cuts.items():
+        damaged, salvaged = tmp_path / f"cut{cut}.sqlite", tmp_path / f"salvaged{cut}.sqlite"
+        damaged.write_bytes(data[:cut])
+        with pytest.raises(LabelStoreCorruptError):
+            LabelStore(damaged)
+        report = LabelStore.salvage(damaged, salvaged)
+        assert damaged.read_bytes() == data[:cut]  # only read
+        intact = {key for key, last in last_page.items() if last <= cut // page}
+        with LabelStore(salvaged) as store:
+            got = {(a.iteration, a.segment_index): a.correction for a in store.answers("r")}
+            got_observations = {(lb.iteration, lb.segment_index, lb.step): lb.observation.tobytes() for lb in store.labels()}
+        assert set(got) == intact, name
+        assert got == {key: original[key] for key in intact}
+        assert got_observations == {key: value for key, value in observations.items() if key[:2] in intact}
+        assert (report.answers, report.dropped, report.pages) == (len(intact), 60 - len(intact), cut // page)
+        assert report.lost_queries == tuple(sorted(("r", *key) for key in set(original) - intact))
+        figures[name] = report.answers
+    print(f"salvage of 60 answers in {len(data) // page} pages, answers recovered per cut: {figures}")
+    assert figures["1 byte"] >= 55 and figures["10 pages"] > 0
+
+
+def test_salvage_of_a_copy_taken_mid_write_holds_only_committed_answers(tmp_path):
+    path = tmp_path / "labels.sqlite"
+    store = LabelStore(path, run_id="r")
+    fill(store, iterations=2)
+    # A write in progress whose pages spill into the file before it commits: the journal holds what they were.
+    store._connection.execute("PRAGMA cache_size=2")
+    store._connection.execute("BEGIN IMMEDIATE")
+    for segment in range(20):
+        store._insert_answer(make_query(9, segment, shape=(300,)), Correction(), "uncommitted", time.time())
+    copy = tmp_path / "copy"
+    copy.mkdir()
+    for name in ("labels.sqlite", "labels.sqlite-journal"):
+        (copy / name).write_bytes((tmp_path / name).read_bytes())
+    store._connection.execute("ROLLBACK")
+    store.close()
+    report = LabelStore.salvage(copy / "labels.sqlite", tmp_path / "salvaged.sqlite")
+    with LabelStore(tmp_path / "salvaged.sqlite") as salvaged:
+        assert {a.iteration for a in salvaged.answers()} == {1, 2}
+    assert report.answers == 8 and (copy / "labels.sqlite-journal").exists()
+    # Without its journal the copy does hold rows of the uncommitted write: the journal was needed.
+    (copy / "labels.sqlite-journal").unlink()
+    assert LabelStore.salvage(copy / "labels.sqlite", tmp_path / "unsafe.sqlite").answers > 8
 
 
 # ----------------------------------------------------------------------------------------------------- SIGKILL

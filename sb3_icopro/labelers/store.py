@@ -30,11 +30,14 @@ import uuid
 import zlib
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from sb3_icopro.labelers.base import Correction, Observation, Query
+
+if TYPE_CHECKING:
+    from sb3_icopro.labelers.salvage import SalvageReport
 
 logger = logging.getLogger(__name__)
 
@@ -200,6 +203,33 @@ def _encode_observation(observation: np.ndarray) -> tuple[str, str, bytes]:
         raise TypeError(f"Cannot store observations of dtype {array.dtype} (no pickle): use numeric arrays")
     data = array.tobytes()
     return array.dtype.str, json.dumps(list(array.shape)), data
+
+
+def decode_answer(values: Sequence[Any]) -> StoredAnswer:
+    """The answer held by the columns ``run_id`` ... ``created_at`` of an ``answers`` row.
+
+    :raises ValueError: when the columns do not decode (bad JSON, a length that is not a whole number of actions)
+    """
+    run_id, iteration, segment_index, env_index, agent_actions, status, corrections, name, created = values
+    actions = {int(step): int(action) for step, action in json.loads(corrections).items()}
+    return StoredAnswer(
+        run_id=run_id,
+        iteration=iteration,
+        segment_index=segment_index,
+        env_index=env_index,
+        agent_actions=np.frombuffer(agent_actions, dtype="<i8").astype(np.int64),
+        correction=Correction(skipped=True) if status == "skipped" else Correction(actions),
+        labeler_name=name,
+        created_at=created,
+    )
+
+
+def decode_array(dtype: str, shape: str, data: bytes) -> np.ndarray:
+    """An observation from its stored dtype, JSON shape and raw bytes.
+
+    :raises TypeError, ValueError: when they do not fit together
+    """
+    return np.frombuffer(data, dtype=np.dtype(dtype)).reshape(json.loads(shape)).copy()
 
 
 class LabelStore:
@@ -444,20 +474,9 @@ class LabelStore:
 
     def _answer_from_row(self, row: Sequence[Any]) -> StoredAnswer:
         *values, checksum, answer_id = row
-        run_id, iteration, segment_index, env_index, agent_actions, status, corrections, name, created = values
         if _checksum(*values) != checksum:
-            raise self._corrupt(f"answer {answer_id} (iteration {iteration}, segment {segment_index}) fails its checksum")
-        actions = {int(step): int(action) for step, action in json.loads(corrections).items()}
-        return StoredAnswer(
-            run_id=run_id,
-            iteration=iteration,
-            segment_index=segment_index,
-            env_index=env_index,
-            agent_actions=np.frombuffer(agent_actions, dtype="<i8").astype(np.int64),
-            correction=Correction(skipped=True) if status == "skipped" else Correction(actions),
-            labeler_name=name,
-            created_at=created,
-        )
+            raise self._corrupt(f"answer {answer_id} (iteration {values[1]}, segment {values[2]}) fails its checksum")
+        return decode_answer(values)
 
     def answer(self, run_id: str, iteration: int, segment_index: int) -> StoredAnswer | None:
         """The stored answer to the query (``iteration``, ``segment_index``) of run ``run_id``, or ``None``."""
@@ -506,7 +525,7 @@ class LabelStore:
                 raise self._corrupt(f"the observation of label {label_id} fails its checksum")
             _, key, dtype, shape, data = values
             try:
-                observations[key] = np.frombuffer(data, dtype=np.dtype(dtype)).reshape(json.loads(shape)).copy()
+                observations[key] = decode_array(dtype, shape, data)
             except (TypeError, ValueError) as error:
                 raise self._corrupt(f"the observation of label {label_id} cannot be decoded ({error})") from error
         return StoredLabel(
@@ -534,80 +553,20 @@ class LabelStore:
 
     # -------------------------------------------------------------------------------------------------- salvage
     @classmethod
-    def salvage(cls, source: str | pathlib.Path, destination: str | pathlib.Path) -> dict[str, int]:
-        """Copy every answer of a damaged store that reads back intact (with all its labels) into a new store.
+    def salvage(cls, source: str | pathlib.Path, destination: str | pathlib.Path) -> SalvageReport:
+        """Copy every answer of a damaged or truncated store that is intact (with all its labels) into a new store.
 
-        ``source`` is only read. Run ids, labeler names and observations are kept; times become the salvage's.
+        The file is read page by page (:mod:`sb3_icopro.labelers.salvage`), so a file cut at any byte gives back
+        every answer whose rows lie in its whole pages. ``source`` is only read. Run ids, labeler names and
+        observations are kept; times become the salvage's.
 
-        :return: counts: ``answers`` copied, ``dropped`` answers that could not be read intact
+        :return: what was copied, what was dropped (a count, and the queries to ask again)
+        :raises FileExistsError: when ``destination`` exists
+        :raises LabelStoreCorruptError: when ``source`` is not an SQLite file at all
         """
-        source, destination = pathlib.Path(source), pathlib.Path(destination)
-        if destination.exists():
-            raise FileExistsError(f"{destination} exists: salvage writes a new store")
-        # A reader that skips the checks of __init__: the point is to read what it can of a damaged file.
-        reader = cls.__new__(cls)
-        reader.path, reader.run_id, reader._lock = source, "", threading.RLock()
-        reader._connection = sqlite3.connect(f"file:{source}?mode=ro", uri=True, isolation_level=None)
-        copied, dropped = 0, 0
-        writers: dict[str, LabelStore] = {}
-        try:
-            for answer_id, run_id in reader._rows("SELECT id, run_id FROM answers ORDER BY id"):
-                try:
-                    query, correction, name = reader._as_query(answer_id)
-                except (LabelStoreError, ValueError, KeyError):
-                    dropped += 1
-                    continue
-                if run_id not in writers:
-                    writers[run_id] = cls(destination, run_id=run_id, verify=False)
-                writers[run_id].record([query], [correction], labeler_name=name)
-                copied += 1
-        finally:
-            reader._connection.close()
-            for writer in writers.values():
-                writer.close()
-        return {"answers": copied, "dropped": dropped}
+        from sb3_icopro.labelers.salvage import salvage_store
 
-    def _as_query(self, answer_id: int) -> tuple[Query, Correction, str]:
-        """Rebuild the query an answer replied to, with the observations of its labeled states (others zero)."""
-        row = self._row(f"SELECT {self._ANSWER_COLUMNS} FROM answers WHERE id=?", (answer_id,))
-        if row is None:
-            raise self._corrupt(f"answer {answer_id} is gone")
-        answer = self._answer_from_row(row)
-        label_ids = self._rows("SELECT id FROM labels WHERE answer_id=? ORDER BY step", (answer_id,))
-        labels = [self._label(label_id) for (label_id,) in label_ids]
-        expected = (
-            0
-            if answer.correction.skipped
-            else len(answer.agent_actions)
-            if answer.correction.all_good
-            else len(answer.correction.actions)
-        )
-        if len(labels) != expected:
-            raise self._corrupt(f"answer {answer_id} has {len(labels)} labels, expected {expected}")
-        length = len(answer.agent_actions)
-        observations: Observation = np.zeros((length, 0))
-        if labels:
-            first = labels[0].observation
-            if isinstance(first, dict):
-                observations = {key: np.zeros((length, *value.shape), value.dtype) for key, value in first.items()}
-                for label in labels:
-                    for key, value in label.observation.items():  # type: ignore[union-attr]
-                        observations[key][label.step] = value
-            else:
-                observations = np.zeros((length, *first.shape), first.dtype)
-                for label in labels:
-                    observations[label.step] = label.observation
-        query = Query(
-            observations=observations,
-            actions=answer.agent_actions,
-            rewards=np.zeros(length),
-            infos=[{}] * length,
-            iteration=answer.iteration,
-            segment_index=answer.segment_index,
-            buffer_positions=np.full(length, -1),
-            env_index=answer.env_index,
-        )
-        return query, answer.correction, answer.labeler_name
+        return salvage_store(source, destination)
 
 
 def load_labels(store: LabelStore, model: Any, run_id: str | None = None) -> int:
