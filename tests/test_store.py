@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import select
@@ -336,6 +337,7 @@ def test_sigkill_mid_write_loses_no_acknowledged_label_and_reports_the_torn_writ
     rng = np.random.default_rng(0)
     acknowledged: list[int] = []
     last_acknowledged: dict[int, int] = {}  # writer pid -> the last iteration it acknowledged
+    torn: list[tuple[int, tuple[tuple[int, int], ...]]] = []  # (pid, queries) of the kills that landed mid-write
     for _ in range(25):
         read_fd, write_fd = os.pipe()
         start = acknowledged[-1] + 1 if acknowledged else 1
@@ -358,6 +360,12 @@ def test_sigkill_mid_write_loses_no_acknowledged_label_and_reports_the_torn_writ
         os.close(read_fd)
         acknowledged += [int(line) for line in buffer.decode().split()]
         last_acknowledged[pid] = acknowledged[-1]
+        with LabelStore(path, verify=False) as store:
+            # The next writer starts with the batch this one was killed in: the notes of earlier kills are gone.
+            notes = store.interrupted_writes()
+        assert [write.pid for write in notes] in ([], [pid])
+        torn += [(write.pid, write.query_keys) for write in notes]
+    caplog.clear()
     with caplog.at_level(logging.WARNING), LabelStore(path) as store:
         answers = list(store.answers("killed"))
         keys = [(answer.iteration, answer.segment_index) for answer in answers]
@@ -371,14 +379,63 @@ def test_sigkill_mid_write_loses_no_acknowledged_label_and_reports_the_torn_writ
         for label in labels[:: max(1, len(labels) // 50)]:
             expected = big_query(label.iteration, label.segment_index)
             np.testing.assert_array_equal(label.observation, expected.observations[label.step])
-        # Kills that landed inside a batch are reported, with the queries that were not stored.
         interrupted = store.interrupted_writes()
-    assert interrupted, "no kill landed mid-write: the test did not test what it should"
-    for write in interrupted:
+    assert torn, "no kill landed mid-write: the test did not test what it should"
+    for torn_pid, query_keys in torn:
         # The batch a writer was killed in is the one after the last it acknowledged.
-        assert write.run_id == "killed" and write.pid in last_acknowledged
-        assert write.query_keys == tuple((last_acknowledged[write.pid] + 1, segment) for segment in range(3))
-    assert any("interrupted before committing" in record.getMessage() for record in caplog.records)
+        assert query_keys == tuple((last_acknowledged[torn_pid] + 1, segment) for segment in range(3))
+    # Only the last kill's note can be left: every earlier torn batch was stored by the writer after it.
+    last_pid = list(last_acknowledged)[-1]
+    assert [(write.pid, write.query_keys) for write in interrupted] == [t for t in torn if t[0] == last_pid]
+    assert len(store_notes(path)) == len(interrupted)
+
+
+def store_notes(path) -> list[tuple]:
+    """The rows of the store's pending_writes table, read with sqlite3."""
+    connection = sqlite3.connect(path)
+    try:
+        return connection.execute("SELECT * FROM pending_writes").fetchall()
+    finally:
+        connection.close()
+
+
+def _note_of_a_dead_writer(path, run_id: str, keys: list[list[int]]) -> None:
+    """The note a writer killed mid-batch leaves: our pid, with another start time (a process since gone)."""
+    connection = sqlite3.connect(path)
+    connection.execute(
+        "INSERT INTO pending_writes (run_id, pid, pid_start, started_at, query_keys) VALUES (?, ?, 'gone', ?, ?)",
+        (run_id, os.getpid(), time.time(), json.dumps(keys)),
+    )
+    connection.commit()
+    connection.close()
+
+
+def test_interrupted_write_notes_warn_once_clear_when_stored_and_can_be_discarded(tmp_path, caplog):
+    path = tmp_path / "labels.sqlite"
+    LabelStore(path, run_id="r").close()
+    _note_of_a_dead_writer(path, "r", [[1, 0], [1, 1]])
+    _note_of_a_dead_writer(path, "r", [[2, 0]])
+    with caplog.at_level(logging.WARNING):
+        for _ in range(3):
+            LabelStore(path, run_id="r").close()
+    warnings = [record.getMessage() for record in caplog.records if "interrupted" in record.getMessage()]
+    assert len(warnings) == 1 and "2 label write(s)" in warnings[0] and "3 queries" in warnings[0]
+    with LabelStore(path, run_id="r") as store:
+        assert [write.query_keys for write in store.interrupted_writes()] == [((1, 0), (1, 1)), ((2, 0),)]
+        store.record([make_query(1, 0)], [Correction()], "x")  # half of the first note's queries: it stays
+        assert len(store.interrupted_writes()) == 2
+        store.record([make_query(1, 1)], [Correction({0: 1})], "x")  # the rest: the note is deleted
+        assert [write.query_keys for write in store.interrupted_writes()] == [((2, 0),)]
+        assert len(store_notes(path)) == 1
+        assert store.discard_interrupted_writes() == 1
+        assert store.interrupted_writes() == [] and store_notes(path) == []
+        assert store.n_answers() == 2  # discarding touches no answer
+    caplog.clear()
+    _note_of_a_dead_writer(path, "r", [[3, 0]])
+    with caplog.at_level(logging.WARNING), LabelStore(path, run_id="r") as store:
+        (note,) = store.interrupted_writes()
+        assert store.discard_interrupted_writes([note]) == 1 and store.discard_interrupted_writes([note]) == 0
+    assert sum("1 label write(s)" in record.getMessage() for record in caplog.records) == 1  # a new note is new news
 
 
 # ---------------------------------------------------------------------------------------------------- replaying

@@ -96,6 +96,9 @@ CREATE VIEW label_rows AS
 """
 
 
+_ANSWER_EXISTS = "SELECT 1 FROM answers WHERE run_id=? AND iteration=? AND segment_index=?"
+
+
 class LabelStoreError(RuntimeError):
     """A label store cannot be used as asked."""
 
@@ -159,13 +162,23 @@ class StoredLabel:
 class InterruptedWrite:
     """A :meth:`LabelStore.record` call whose writer died before committing: none of its answers was stored.
 
+    :param run_id: the run it was writing for
+    :param pid: the process that died
+    :param started_at: when the write began (Unix time)
     :param query_keys: the (iteration, segment_index) of the queries it was writing
+    :param note_id: the note's id in ``pending_writes`` (see :meth:`LabelStore.discard_interrupted_writes`)
     """
 
     run_id: str
     pid: int
     started_at: float
     query_keys: tuple[tuple[int, int], ...]
+    note_id: int
+
+
+# (file, note id, start) of the interrupted writes this process has warned of: each is reported once, however often
+# the file is opened.
+_WARNED: set[tuple[str, int, float]] = set()
 
 
 def _start_time(pid: int) -> str | None:
@@ -249,14 +262,7 @@ class LabelStore:
             self._create(self.path)
         self._lock = threading.RLock()
         self._connection = self._open(verify)
-        interrupted = self.interrupted_writes()
-        if interrupted:
-            logger.warning(
-                "%s: %d label write(s) were interrupted before committing and hold nothing (queries %s)",
-                self.path,
-                len(interrupted),
-                [list(write.query_keys) for write in interrupted],
-            )
+        self._warn_of_interrupted_writes()
 
     # ------------------------------------------------------------------------------------------- opening, checks
     @staticmethod
@@ -391,6 +397,7 @@ class LabelStore:
                 for query, correction in zip(queries, corrections, strict=True):
                     self._insert_answer(query, correction, labeler_name, now)
                 connection.execute("DELETE FROM pending_writes WHERE id=?", (pending,))
+                self._clear_resolved_notes()
                 connection.execute("COMMIT")
             except BaseException:
                 if connection.in_transaction:  # a failed COMMIT may have rolled back already
@@ -542,14 +549,70 @@ class LabelStore:
             created_at=answer.created_at,
         )
 
-    def interrupted_writes(self) -> list[InterruptedWrite]:
-        """Writes begun by a process that died before committing them (their answers are not in the store)."""
-        rows = self._rows("SELECT run_id, pid, pid_start, started_at, query_keys FROM pending_writes ORDER BY id")
+    # ------------------------------------------------------------------------------------- interrupted writes
+    def _notes(self) -> list[InterruptedWrite]:
+        """The notes of writers that died before committing (a write in progress elsewhere is not one)."""
+        rows = self._rows("SELECT id, run_id, pid, pid_start, started_at, query_keys FROM pending_writes ORDER BY id")
         return [
-            InterruptedWrite(run_id, pid, started_at, tuple((int(i), int(s)) for i, s in json.loads(keys)))
-            for run_id, pid, pid_start, started_at, keys in rows
+            InterruptedWrite(run_id, pid, started_at, tuple((int(i), int(s)) for i, s in json.loads(keys)), note_id)
+            for note_id, run_id, pid, pid_start, started_at, keys in rows
             if not _writer_alive(pid, pid_start)
         ]
+
+    def _is_resolved(self, write: InterruptedWrite) -> bool:
+        """Every query of the write has been stored since (a resumed run asked it again)."""
+        return all(self._row(_ANSWER_EXISTS, (write.run_id, *key)) is not None for key in write.query_keys)
+
+    def interrupted_writes(self) -> list[InterruptedWrite]:
+        """Writes begun by a process that died before committing them, whose queries are still not all stored.
+
+        A note is cleared by the :meth:`record` that stores the last of its queries, or by
+        :meth:`discard_interrupted_writes`.
+        """
+        return [write for write in self._notes() if not self._is_resolved(write)]
+
+    def discard_interrupted_writes(self, writes: Sequence[InterruptedWrite] | None = None) -> int:
+        """Delete the notes of interrupted writes (all of them, or ``writes``); the answers stored are untouched.
+
+        :param writes: the notes to discard, as :meth:`interrupted_writes` lists them; ``None`` for all
+        :return: how many notes were deleted
+        """
+        dead = {write.note_id for write in self._notes()}
+        wanted = dead if writes is None else {write.note_id for write in writes} & dead
+        with self._lock:
+            try:
+                deleted = sum(
+                    self._connection.execute("DELETE FROM pending_writes WHERE id=?", (note_id,)).rowcount
+                    for note_id in sorted(wanted)
+                )
+            except sqlite3.DatabaseError as error:
+                raise self._corrupt(f"could not write ({error})") from error
+        return deleted
+
+    def _clear_resolved_notes(self) -> None:
+        """Inside :meth:`record`'s transaction: delete the notes whose queries are now all stored."""
+        for write in self._notes():
+            if self._is_resolved(write):
+                self._connection.execute("DELETE FROM pending_writes WHERE id=?", (write.note_id,))
+
+    def _warn_of_interrupted_writes(self) -> None:
+        """One warning, with a count, for the interrupted writes this process has not warned of yet."""
+        interrupted = self.interrupted_writes()
+        where = str(self.path.resolve())
+        seen = {(where, write.note_id, write.started_at): write for write in interrupted}  # note ids are reused
+        new = [key for key in seen if key not in _WARNED]
+        _WARNED.update(seen)
+        if new:
+            queries = sorted({(write.run_id, *key) for write in interrupted for key in write.query_keys})
+            logger.warning(
+                "%s: %d label write(s) were interrupted before committing; their %d queries hold no answer (first: %s). "
+                "A resumed run that stores them clears the notes; LabelStore.interrupted_writes() lists them, "
+                "discard_interrupted_writes() deletes them",
+                self.path,
+                len(interrupted),
+                len(queries),
+                queries[:3],
+            )
 
     # -------------------------------------------------------------------------------------------------- salvage
     @classmethod
