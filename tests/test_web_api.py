@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import logging
 import os
 import pathlib
 import pickle
@@ -17,6 +19,8 @@ import cv2
 import httpx
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from sb3_icopro.labelers import Correction, LabelStore, Query, RecordedLabeler
 from sb3_icopro.web import LabelingInterrupted, WebLabeler
@@ -171,6 +175,9 @@ def test_valid_answers_are_stored_before_they_are_accepted(served: Served) -> No
         (answer(7), 404, "No pending query"),
         ({**answer(4), "iteration": 2}, 404, "No pending query"),
         ({**answer(4), "segment_index": "4"}, 422, "must be an integer"),
+        ({**answer(4), "iteration": 2**63}, 422, "'iteration' must be an integer from 0 to 9223372036854775807"),
+        ({**answer(4), "segment_index": -(2**70)}, 422, "'segment_index' must be an integer from 0"),
+        ({**answer(4), "iteration": 10**200}, 422, "characters)"),
         ({**answer(4), "extra": 1}, 422, "Unknown fields"),
         ({**answer(4), "actions": [[1, 2]]}, 422, "must be an object"),
         ([answer(4)], 422, "must be a JSON object"),
@@ -182,6 +189,93 @@ def test_invalid_answers_get_clear_errors_and_store_nothing(served: Served, body
     assert message in response.json()["detail"]
     assert served.stored() == {}
     assert served.client.get("/api/state").json()["batch"]["n_left"] == 2
+
+
+def test_a_correction_to_the_agents_own_action_is_refused(served: Served) -> None:
+    actions = served.queries[1].actions.tolist()
+    own = {"1": actions[1], "3": (actions[3] + 1) % N_ACTIONS}  # step 1 "corrected" to what the agent did
+    response = served.post(answer(4, "corrected", own))
+    assert response.status_code == 422, response.text
+    detail = response.json()["detail"]
+    assert "must differ from the agent's action" in detail and f"step 1: {['NOOP', 'LEFT', 'RIGHT'][actions[1]]}" in detail
+    assert "step 3" not in detail
+    assert served.stored() == {}
+    assert served.post(answer(4, "corrected", {"3": own["3"]})).status_code == 200  # the real correction alone is fine
+    assert served.stored() == {4: Correction({3: own["3"]})}
+
+
+@contextlib.contextmanager
+def server_errors() -> Iterator[list[logging.LogRecord]]:
+    """The records uvicorn logs for a request the app failed on ("Exception in ASGI application", a traceback)."""
+    records: list[logging.LogRecord] = []
+    handler = logging.Handler(logging.ERROR)
+    handler.emit = records.append  # type: ignore[method-assign]
+    logger = logging.getLogger("uvicorn.error")
+    logger.addHandler(handler)
+    try:
+        yield records
+    finally:
+        logger.removeHandler(handler)
+
+
+@pytest.mark.parametrize(
+    "content",
+    [
+        b"[" * 20_000 + b"]" * 20_000,
+        b'{"iteration": 1, "segment_index": 4, "answer": "corrected", "actions": {"1": '
+        + b"[" * 20_000
+        + b"]" * 20_000
+        + b"}}",
+        b"{" + b'"a": {' * 6_000 + b"}" * 6_001,
+    ],
+)
+def test_deeply_nested_bodies_are_refused_without_a_traceback(served: Served, content: bytes) -> None:
+    assert len(content) >= 40_000
+    with server_errors() as errors:
+        response = served.client.post("/api/answers", content=content, headers={"Content-Type": "application/json"})
+    assert response.status_code == 400, response.text
+    assert "nested too deeply" in response.json()["detail"]
+    assert errors == [] and served.stored() == {}
+
+
+_SCALARS = st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=12)
+_JSON = st.recursive(
+    _SCALARS,
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=4),
+    max_leaves=16,
+)
+_NUMBERS = (
+    st.sampled_from([0, 1, 4, -1, 2**63 - 1, 2**63, -(2**63) - 1, 10**30])
+    | st.integers()
+    | st.floats(allow_nan=True, allow_infinity=True)
+    | _JSON
+)
+_ANSWERS = st.fixed_dictionaries(
+    {
+        "iteration": _NUMBERS,
+        "segment_index": _NUMBERS,
+        "answer": st.sampled_from(["all_good", "corrected", "skipped"]) | _JSON,
+    },
+    optional={
+        "actions": st.dictionaries(st.integers(-3, 10**12).map(str) | st.text(max_size=6), _NUMBERS, max_size=4) | _JSON,
+        "batch_id": st.text(max_size=40) | _JSON,
+        "extra": _JSON,
+    },
+)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(body=_ANSWERS | _JSON | st.binary(max_size=64).map(lambda raw: {"raw": raw}))
+def test_arbitrary_json_and_numbers_never_get_a_5xx_nor_store_anything(served: Served, body: Any) -> None:
+    # The batch stops taking answers, so even a valid answer stores nothing (409): every body must be refused.
+    served.state.wait_for_answers(timeout=0)
+    content = body["raw"] if isinstance(body, dict) and set(body) == {"raw"} else json.dumps(body).encode()
+    with server_errors() as errors:
+        response = served.client.post("/api/answers", content=content, headers={"Content-Type": "application/json"})
+    assert 400 <= response.status_code < 500, (response.status_code, response.text)
+    assert isinstance(response.json()["detail"], str)
+    assert errors == []
+    assert served.stored() == {}
 
 
 @pytest.mark.parametrize(

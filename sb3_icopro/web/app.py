@@ -27,6 +27,7 @@ from sb3_icopro.web.state import LabelingState, SubmitError, answer_kind, labels
 
 TOKEN_HEADER = "X-Label-Token"
 MAX_BODY_BYTES = 64 * 1024
+MAX_INDEX = 2**63 - 1  # SQLite's largest integer: iterations and segment indices are stored as such
 _STATIC = {"app.js": "text/javascript; charset=utf-8", "style.css": "text/css; charset=utf-8"}
 _ANSWER_KEYS = {"batch_id", "iteration", "segment_index", "answer", "actions"}
 _DECIMAL = re.compile(r"-?(0|[1-9][0-9]{0,8})")
@@ -63,6 +64,8 @@ def parse_answer(body: bytes) -> tuple[str | None, int, int, Correction]:
     """
     try:
         payload = json.loads(body.decode("utf-8"), parse_constant=_refuse_constant)
+    except RecursionError as error:
+        raise SubmitError(400, "The body is nested too deeply to be an answer (an answer nests two levels)") from error
     except (UnicodeDecodeError, ValueError) as error:
         raise SubmitError(400, f"The body is not valid JSON: {error}") from error
     if not isinstance(payload, dict):
@@ -71,8 +74,11 @@ def parse_answer(body: bytes) -> tuple[str | None, int, int, Correction]:
     if unknown:
         raise SubmitError(422, f"Unknown fields {sorted(unknown)}; an answer has {sorted(_ANSWER_KEYS)}")
     for key in ("iteration", "segment_index"):
-        if isinstance(payload.get(key), bool) or not isinstance(payload.get(key), int):
-            raise SubmitError(422, f"'{key}' must be an integer, got {payload.get(key)!r}")
+        value = payload.get(key)
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise SubmitError(422, f"'{key}' must be an integer, got {_shown(value)}")
+        if not 0 <= value <= MAX_INDEX:
+            raise SubmitError(422, f"'{key}' must be an integer from 0 to {MAX_INDEX}, got {_shown(value)}")
     batch_id = payload.get("batch_id")
     if batch_id is not None and not isinstance(batch_id, str):
         raise SubmitError(422, f"'batch_id' must be a string, got {batch_id!r}")
@@ -93,6 +99,12 @@ def parse_answer(body: bytes) -> tuple[str | None, int, int, Correction]:
     else:
         raise SubmitError(422, f"'answer' must be 'all_good', 'corrected' or 'skipped', got {kind!r}")
     return batch_id, payload["iteration"], payload["segment_index"], correction
+
+
+def _shown(value: Any, limit: int = 40) -> str:
+    """``repr(value)``, cut to ``limit`` characters (a client may send a number of 4000 digits)."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit]}… ({len(text)} characters)"
 
 
 def _refuse_constant(name: str) -> Any:

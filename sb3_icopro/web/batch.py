@@ -104,6 +104,10 @@ class PendingBatch:
         )
 
     # ------------------------------------------------------------------------------------------------- reading
+    def action_name(self, action: int) -> str:
+        """The name the page shows for ``action``."""
+        return self.action_names[action] if 0 <= action < len(self.action_names) else f"action {action}"
+
     def query(self, iteration: int, segment_index: int) -> Query | None:
         """The query with this key, or ``None``."""
         for query in self.queries:

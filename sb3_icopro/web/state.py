@@ -367,6 +367,14 @@ class LabelingState:
                 validate_corrections([query], [correction], batch.n_actions)
             except InvalidCorrectionError as error:
                 raise SubmitError(422, str(error)) from error
+            unchanged = sorted(step for step, action in correction.actions.items() if action == query.actions[step])
+            if unchanged:
+                names = ", ".join(f"step {step}: {batch.action_name(int(query.actions[step]))}" for step in unchanged)
+                raise SubmitError(
+                    422,
+                    f"A correction must differ from the agent's action; the agent already took it ({names}). "
+                    "Leave those steps out, or answer 'all_good' if nothing needs correcting: not stored",
+                )
             given = self._answers.get(segment_index)
             if given is not None:
                 return self._same_or_conflict(query, given, correction)
