@@ -145,16 +145,16 @@ def test_valid_answers_are_stored_before_they_are_accepted(served: Served) -> No
         "n_labels": LENGTH,
     }
     assert served.stored() == {0: Correction()}  # on disk by the time the reply came
-    response = served.post(answer(4, "corrected", {"1": 2, "3": 0}))
+    response = served.post(answer(4, "corrected", {"1": 0, "3": 1}))
     assert response.status_code == 200 and response.json()["n_labels"] == 2
-    assert served.stored() == {0: Correction(), 4: Correction({1: 2, 3: 0})}
+    assert served.stored() == {0: Correction(), 4: Correction({1: 0, 3: 1})}
     state = served.client.get("/api/state").json()
     assert (state["labels_given"], state["budget_left"], state["batch"]["n_left"]) == (LENGTH + 2, 100 - LENGTH - 2, 0)
-    assert state["batch"]["queries"][1]["answer"] == {"answer": "corrected", "actions": {"1": 2, "3": 0}}
+    assert state["batch"]["queries"][1]["answer"] == {"answer": "corrected", "actions": {"1": 0, "3": 1}}
     with LabelStore(served.store_path, run_id=RUN_ID) as store:  # the labels hold the queried observations
         labels = list(store.labels(RUN_ID))
     np.testing.assert_array_equal(labels[-1].observation, served.queries[1].observations[3])  # type: ignore[index]
-    assert [label.action for label in labels[-2:]] == [2, 0]
+    assert [label.action for label in labels[-2:]] == [0, 1]
     history = served.client.get("/api/answers").json()["answers"]
     assert [(a["segment_index"], a["answer"], a["n_labels"]) for a in history] == [(4, "corrected", 2), (0, "all_good", 5)]
 
@@ -307,12 +307,12 @@ def test_an_oversized_body_without_content_length_is_refused_as_it_arrives(serve
 
 
 def test_resubmitting_the_same_answer_is_idempotent_and_a_different_one_conflicts(served: Served) -> None:
-    body = answer(4, "corrected", {"2": 1})
+    body = answer(4, "corrected", {"2": 0})
     assert served.post(body).json()["status"] == "stored"
     assert served.post(body).json()["status"] == "already_stored"
     conflict = served.post(answer(4))
     assert conflict.status_code == 409 and "already answered" in conflict.json()["detail"]
-    assert served.stored() == {4: Correction({2: 1})}
+    assert served.stored() == {4: Correction({2: 0})}
     with LabelStore(served.store_path, run_id=RUN_ID) as store:
         assert store.n_answers(RUN_ID) == 1 and len(store) == 1
 
@@ -325,8 +325,10 @@ def test_concurrent_answers_to_one_query_store_exactly_one(served: Served, same_
     lock = threading.Lock()
 
     def tab(index: int) -> None:
-        # Different answers are all distinct: (step, action) = (index % 5, index % 3).
-        body = answer(0, "corrected", {"1": 2} if same_answer else {str(index % LENGTH): index % N_ACTIONS})
+        # Different answers are all distinct corrections: step index % 5, one of the two actions the agent did not take.
+        step = index % LENGTH
+        other = (int(served.queries[0].actions[step]) + 1 + index // LENGTH) % N_ACTIONS
+        body = answer(0, "corrected", {"1": 2} if same_answer else {str(step): other})
         with httpx.Client(base_url=served.url, headers={TOKEN_HEADER: served.token}, timeout=10) as client:
             barrier.wait()
             response = served.post(body, client)
@@ -391,9 +393,9 @@ def test_web_labeler_returns_the_answers_and_skips_what_times_out(tmp_path: path
             _wait_for_batch(client, 3)
             assert (web.pending_dir / "batch.json").is_file()
             assert client.post("/api/answers", json={**answer(1), "answer": "all_good"}).status_code == 200
-            assert client.post("/api/answers", json=answer(6, "corrected", {"4": 2})).status_code == 200
+            assert client.post("/api/answers", json=answer(6, "corrected", {"4": 0})).status_code == 200
             thread.join(timeout=10)
-            assert out["answers"] == [Correction(), Correction(skipped=True), Correction({4: 2})]
+            assert out["answers"] == [Correction(), Correction(skipped=True), Correction({4: 0})]
             assert web.n_timed_out == 1
             late = client.post("/api/answers", json=answer(2))
             assert late.status_code == 409 and "skipped" in late.json()["detail"]
@@ -485,7 +487,7 @@ def test_label_server_serves_the_pending_batch_of_a_run_dir(tmp_path: pathlib.Pa
             decoded = cv2.imdecode(np.frombuffer(frame.content, np.uint8), cv2.IMREAD_COLOR)[..., ::-1]
             np.testing.assert_array_equal(decoded, queries[1].frames[4])  # type: ignore[index]
             assert client.post("/api/answers", json=answer(3, "corrected", {"0": 1})).status_code == 200
-            assert client.post("/api/answers", json=answer(0, "corrected", {"0": 1})).status_code == 409
+            assert client.post("/api/answers", json=answer(0, "corrected", {"0": 2})).status_code == 409
     finally:
         server.stop()
         worker.close()
