@@ -43,8 +43,21 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--port", type=int, default=8765, help="port (default 8765; 0 for a free one)")
     parser.add_argument("--max-labels", type=int, default=None, help="label budget to show (default: from labeler.json)")
     parser.add_argument("--read-only", action="store_true", help="show the run, take no answers")
+    parser.add_argument(
+        "--action-names",
+        type=_names,
+        default=None,
+        help='names of the actions, comma-separated (e.g. "push left,push right"; default: those of the pending batch)',
+    )
     parser.add_argument("--log-level", default="warning", help="uvicorn log level")
     return parser.parse_args(argv)
+
+
+def _names(text: str) -> list[str]:
+    names = [name.strip() for name in text.split(",")]
+    if not all(names):
+        raise argparse.ArgumentTypeError(f"{text!r}: give one non-empty name per action, separated by commas")
+    return names
 
 
 def run_settings(args: argparse.Namespace) -> tuple[pathlib.Path, str, int | None]:
@@ -85,7 +98,13 @@ def main(argv: Sequence[str] | None = None) -> None:
         worker = LabelStoreWorker(store_path, run_id)
     except LabelStoreError as error:
         raise SystemExit(str(error)) from error
-    state = LabelingState(worker, max_labels=max_labels, pending_dir=args.run_dir / PENDING_DIR, read_only=args.read_only)
+    state = LabelingState(
+        worker,
+        max_labels=max_labels,
+        pending_dir=args.run_dir / PENDING_DIR,
+        read_only=args.read_only,
+        action_names=args.action_names,
+    )
     token = os.environ.get(TOKEN_ENV) or new_token()
     app = create_app(state, token)
     sock = bind_socket(args.host, args.port)

@@ -356,3 +356,23 @@ def test_oracle_from_checkpoint(tmp_path, algo):
     assert len(correction.actions) > 40
     with pytest.raises(FileNotFoundError):
         OracleLabeler.from_checkpoint(tmp_path / "missing.zip")
+
+
+def test_learn_tells_the_labeler_that_training_ended_through_its_wrappers(tmp_path):
+    from sb3_icopro.labelers import LabelStore, RecordedLabeler
+
+    class Spy(ScriptedLabeler):
+        ended = 0
+
+        def training_ended(self) -> None:
+            self.ended += 1
+
+    spy = Spy(lambda query: Correction())
+    store = LabelStore(tmp_path / "s.sqlite", run_id="r")
+    store.record([make_query(np.zeros((3, 4)), [0, 1, 0])], [Correction()], "earlier")
+    labeler = RecordedLabeler(store, run_id="r", fallback=NoisyLabeler(spy, 0.1, seed=0))
+    model = ICoPro("MlpPolicy", cartpole_zero_proxy(), labeler=labeler, seed=0, **SMALL_ICOPRO)
+    model.learn(total_timesteps=200)
+    assert spy.seen and spy.ended == 1  # once, when learn() returned
+    model.learn(total_timesteps=200)
+    assert spy.ended == 2

@@ -24,7 +24,7 @@ from hypothesis import strategies as st
 
 from sb3_icopro.labelers import Correction, LabelStore, Query, RecordedLabeler
 from sb3_icopro.web import LabelingInterrupted, WebLabeler
-from sb3_icopro.web.app import TOKEN_HEADER, cookie_name, create_app
+from sb3_icopro.web.app import TOKEN_HEADER, create_app
 from sb3_icopro.web.batch import PendingBatch
 from sb3_icopro.web.server import BackgroundServer
 from sb3_icopro.web.state import LabelingState, LabelStoreWorker
@@ -93,29 +93,31 @@ def answer(segment_index: int, kind: str = "all_good", actions: dict[str, Any] |
 # ------------------------------------------------------------------------------------------------------ tokens
 @pytest.mark.parametrize(
     ("method", "path"),
-    [("GET", "/"), ("GET", "/api/state"), ("GET", "/static/app.js"), ("GET", "/api/answers"), ("POST", "/api/answers")],
+    [("GET", "/api/state"), ("GET", "/api/answers"), ("POST", "/api/answers"), ("GET", "/api/frames/x/0/0.png")],
 )
-def test_requests_without_the_token_are_refused(served: Served, method: str, path: str) -> None:
+def test_api_requests_without_the_token_header_are_refused(served: Served, method: str, path: str) -> None:
     with httpx.Client(base_url=served.url) as anonymous:
         assert anonymous.request(method, path).status_code == 401
         assert anonymous.request(method, path, headers={TOKEN_HEADER: "wrong"}).status_code == 403
-        anonymous.cookies.set(cookie_name(served.token), "wrong")
-        assert anonymous.request(method, path).status_code == 403
+        assert anonymous.request(method, path, params={"token": served.token}).status_code == 401  # not from the URL
+        anonymous.cookies.set("icopro_label", served.token)
+        assert anonymous.request(method, path).status_code == 401  # nor from a cookie
     assert served.stored() == {}
 
 
-def test_the_token_in_the_page_url_sets_a_cookie_for_api_calls(served: Served) -> None:
+def test_the_page_is_served_without_the_token_and_sets_no_cookie(served: Served) -> None:
     with httpx.Client(base_url=served.url) as browser:
-        assert browser.get("/api/state", params={"token": served.token}).status_code == 401  # only the page load
-        assert browser.get("/", params={"token": "wrong"}).status_code == 403
         page = browser.get("/", params={"token": served.token})
         assert page.status_code == 200 and "ICoPro labeling" in page.text
-        assert "httponly" in page.headers["set-cookie"].lower() and "samesite=strict" in page.headers["set-cookie"].lower()
+        assert served.token not in page.text and "set-cookie" not in page.headers
         assert "script-src 'self'" in page.headers["content-security-policy"]
-        state = browser.get("/api/state")
-        assert state.status_code == 200 and state.json()["batch"]["n_left"] == 2
-        assert browser.get("/static/app.js").headers["content-type"].startswith("text/javascript")
+        assert browser.get("/").status_code == 200  # reloaded once the token is out of the address bar
+        script = browser.get("/static/app.js")
+        assert script.headers["content-type"].startswith("text/javascript") and "sessionStorage" in script.text
         assert browser.get("/static/../app.py").status_code == 404
+        state = browser.get("/api/state", headers={TOKEN_HEADER: served.token})
+        assert state.status_code == 200 and state.json()["batch"]["n_left"] == 2
+        assert "set-cookie" not in state.headers and not browser.cookies
 
 
 # ------------------------------------------------------------------------------------------------ queue, frames
@@ -138,12 +140,16 @@ def test_state_and_frames(served: Served) -> None:
 # ------------------------------------------------------------------------------------------------------ answers
 def test_valid_answers_are_stored_before_they_are_accepted(served: Served) -> None:
     response = served.post(answer(0))
-    assert response.status_code == 200 and response.json() == {
+    reply = response.json()
+    assert response.status_code == 200
+    assert {key: reply[key] for key in ("status", "iteration", "segment_index", "n_labels")} == {
         "status": "stored",
         "iteration": 1,
         "segment_index": 0,
         "n_labels": LENGTH,
     }
+    # The reply carries the state with this answer in it, so the page's header never lags behind it.
+    assert (reply["state"]["labels_given"], reply["state"]["batch"]["n_left"]) == (LENGTH, 1)
     assert served.stored() == {0: Correction()}  # on disk by the time the reply came
     response = served.post(answer(4, "corrected", {"1": 0, "3": 1}))
     assert response.status_code == 200 and response.json()["n_labels"] == 2
@@ -551,3 +557,58 @@ def test_web_labeler_errors_tell_what_to_change(tmp_path: pathlib.Path) -> None:
             WebLabeler(run_dir=tmp_path, label_store=store, run_id="b", port=0)
     with pytest.raises(LabelingInterrupted):
         web.label([query])
+
+
+# ---------------------------------------------------------------------------------------------- action names
+def test_action_names_given_to_the_labeler_or_the_server_are_shown(tmp_path: pathlib.Path) -> None:
+    from sb3_icopro import label_server
+
+    nameless = [Query(**{**make_query(0).__dict__, "action_names": None})]
+    names = ["stay", "up", "down"]
+    with WebLabeler(run_dir=tmp_path / "web", run_id="n", port=0, action_names=names, print_url=False) as web:
+        thread, _ = _label_in_thread(web, nameless)  # the names tell the number of actions
+        with _client(web) as client:
+            assert _wait_for_batch(client, 1)["action_names"] == names
+        web.close()
+        thread.join(timeout=10)
+    with pytest.raises(ValueError, match="one name per action"):
+        WebLabeler(run_dir=tmp_path / "x", port=0, n_actions=2, action_names=names, print_url=False)
+    with pytest.raises(ValueError, match="non-empty strings"):
+        WebLabeler(run_dir=tmp_path / "x", port=0, action_names="stay up down", print_url=False)  # type: ignore[arg-type]
+
+    args = label_server.parse_args([str(tmp_path / "web"), "--action-names", "hold, climb ,dive"])
+    assert args.action_names == ["hold", "climb", "dive"]
+    with pytest.raises(SystemExit):
+        label_server.parse_args([str(tmp_path / "web"), "--action-names", "hold,,dive"])
+    worker = LabelStoreWorker(tmp_path / "web" / "labels.sqlite", "n")
+    try:
+        state = LabelingState(worker, pending_dir=tmp_path / "web" / "pending", action_names=args.action_names)
+        snapshot = state.snapshot()["batch"]
+        assert snapshot["action_names"] == ["hold", "climb", "dive"]
+    finally:
+        worker.close()
+
+
+def test_cartpole_actions_get_names_for_the_page_and_keep_their_log_keys() -> None:
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from sb3_icopro.common.recorder import action_names_of, display_action_names
+    from sb3_icopro.envs.cartpole import make_cartpole_zero_proxy
+
+    env = DummyVecEnv([make_cartpole_zero_proxy])
+    assert display_action_names(env) == ["push left", "push right"]
+    assert action_names_of(env) is None  # diagnostics keep their greedy_action_<i> keys
+    env.close()
+
+
+def test_the_state_says_when_training_has_finished(tmp_path: pathlib.Path) -> None:
+    with WebLabeler(run_dir=tmp_path, run_id="f", port=0, poll_interval=0.05, print_url=False) as web, _client(web) as client:
+        assert client.get("/api/state").json()["run_finished"] is False
+        web.training_ended()
+        assert client.get("/api/state").json()["run_finished"] is True
+        thread, out = _label_in_thread(web, [make_query(5)])  # training again: a new batch
+        _wait_for_batch(client, 1)
+        assert client.get("/api/state").json()["run_finished"] is False
+        assert client.post("/api/answers", json=answer(5)).status_code == 200
+        thread.join(timeout=10)
+    assert out["answers"] == [Correction()]

@@ -38,7 +38,7 @@ from sb3_icopro.common.diagnostics import action_log_names, action_shares, disag
 from sb3_icopro.common.labeled_buffer import LabelBufferFullError, LabeledBuffer
 from sb3_icopro.common.losses import td_loss, td_targets
 from sb3_icopro.common.policies import DUELING_POLICY_ALIASES
-from sb3_icopro.common.recorder import IterationRecorder, action_names_of
+from sb3_icopro.common.recorder import IterationRecorder, action_names_of, display_action_names
 from sb3_icopro.common.replay import transitions_at
 from sb3_icopro.common.segments import SEGMENT_ALIGNMENTS, Segment, SegmentAlignment, cut_segments
 from sb3_icopro.labelers.base import Correction, Labeler, LabelSink, Query, validate_corrections
@@ -448,7 +448,7 @@ class CorrectiveDQN(DQN):
         """Build the queries for (segment index, segment) pairs from the replay buffer and the recorder."""
         assert self.replay_buffer is not None
         buffer = self.replay_buffer
-        action_names = action_names_of(self.env) if self.env is not None else None
+        action_names = display_action_names(self.env) if self.env is not None else None
         queries = []
         for segment_index, segment in segments:
             positions, env_index = segment.positions, segment.env_index
@@ -605,7 +605,7 @@ class CorrectiveDQN(DQN):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfCorrectiveDQN:
-        return super().learn(
+        super().learn(
             total_timesteps=total_timesteps,
             callback=callback,
             log_interval=log_interval,
@@ -613,6 +613,9 @@ class CorrectiveDQN(DQN):
             reset_num_timesteps=reset_num_timesteps,
             progress_bar=progress_bar,
         )
+        if self.labeler is not None:
+            self.labeler.training_ended()  # e.g. the web labeler's page says the run has finished
+        return self
 
     # ------------------------------------------------------------------------------------------ saving, loading
     def _excluded_save_params(self) -> list[str]:

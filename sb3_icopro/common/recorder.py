@@ -11,6 +11,9 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
+# Names for envs that have none of their own, by the class of the unwrapped env (gymnasium's CartPole: 0 pushes the
+# cart to the left, 1 to the right).
+_DEFAULT_ACTION_NAMES = {"CartPoleEnv": ["push left", "push right"]}
 # Large entries SB3 adds to infos that a labeler never needs.
 _DROPPED_INFO_KEYS = ("terminal_observation",)
 
@@ -25,6 +28,18 @@ def action_names_of(env: VecEnv) -> list[str] | None:
         if names:
             return [str(name) for name in names]
     return None
+
+
+def display_action_names(env: VecEnv) -> list[str] | None:
+    """The action names shown to a person: :func:`action_names_of`, else a default for a known env (CartPole)."""
+    names = action_names_of(env)
+    if names is None:
+        try:
+            unwrapped = env.get_attr("unwrapped", indices=[0])[0]
+        except Exception:  # an env without attributes to read
+            return None
+        names = _DEFAULT_ACTION_NAMES.get(type(unwrapped).__name__)
+    return names
 
 
 def _atari_action_names(env: VecEnv) -> list[str]:

@@ -129,6 +129,11 @@ class Labeler(ABC):
         """
         return None
 
+    def training_ended(self) -> None:
+        """Called when ``learn()`` returns: no query comes until training starts again. The default does nothing
+        (the web labeler tells its page that the run has finished)."""
+        return None
+
     @property
     def name(self) -> str:
         """A short name for logs and the label store."""

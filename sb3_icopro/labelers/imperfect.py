@@ -47,6 +47,9 @@ class LabelerWrapper(Labeler):
         (no noise, no budget, no skipping)."""
         return self.base.preferred_actions(query)
 
+    def training_ended(self) -> None:
+        self.base.training_ended()
+
     @property
     def needs_frames(self) -> bool:  # type: ignore[override]
         return self.base.needs_frames

@@ -52,6 +52,10 @@ class RecordedLabeler(Labeler):
     def needs_frames(self) -> bool:  # type: ignore[override]
         return self.fallback is not None and self.fallback.needs_frames
 
+    def training_ended(self) -> None:
+        if self.fallback is not None:
+            self.fallback.training_ended()
+
     @property
     def name(self) -> str:
         fallback = f", fallback={self.fallback.name}" if self.fallback is not None else ""

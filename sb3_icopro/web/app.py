@@ -1,14 +1,16 @@
 """The labeling page's web app (FastAPI): the page, its frames, and the answers it sends.
 
-Security: every request carries the run's token, a query parameter only on the page load (``/?token=...``), which
-then sets an HttpOnly, SameSite=Strict cookie; API calls send the cookie or an ``X-Label-Token`` header. No token
-gives 401, a wrong one 403. Request bodies over ``max_body_bytes`` are refused (413) before they are read whole.
+Security: every API request (``/api/...``) carries the run's token in an ``X-Label-Token`` header; no token gives
+401, a wrong one 403. The page itself (``/`` and ``/static/...``: the same files for every run, no data) is served
+without one. The printed URL brings the token once, as ``/?token=...``: the page keeps it in the tab's
+``sessionStorage`` (which belongs to this origin, port included), removes it from the address bar, and sends it as
+the header, frames included. No cookie is set: cookies are shared by every port of a host, so another server on
+127.0.0.1 would receive one. Request bodies over ``max_body_bytes`` are refused (413) before they are read whole.
 Bodies are parsed as JSON and checked field by field; nothing from the client is evaluated or unpickled.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import re
 import secrets
@@ -32,7 +34,7 @@ _STATIC = {"app.js": "text/javascript; charset=utf-8", "style.css": "text/css; c
 _ANSWER_KEYS = {"batch_id", "iteration", "segment_index", "answer", "actions"}
 _DECIMAL = re.compile(r"-?(0|[1-9][0-9]{0,8})")
 _SECURITY_HEADERS = {
-    "Content-Security-Policy": "default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self'; "
+    "Content-Security-Policy": "default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self' blob:; "
     "connect-src 'self'; base-uri 'none'; form-action 'none'; frame-ancestors 'none'",
     "X-Content-Type-Options": "nosniff",
     "X-Frame-Options": "DENY",
@@ -43,11 +45,6 @@ _SECURITY_HEADERS = {
 def new_token() -> str:
     """A random per-run token (URL-safe)."""
     return secrets.token_urlsafe(24)
-
-
-def cookie_name(token: str) -> str:
-    """The cookie holding the token; named after it, since cookies are shared by every port of a host."""
-    return "icopro_label_" + hashlib.sha256(token.encode()).hexdigest()[:12]
 
 
 def _static_text(name: str) -> str:
@@ -121,16 +118,16 @@ def create_app(state: LabelingState, token: str, max_body_bytes: int = MAX_BODY_
     if not token:
         raise ValueError("The web app needs a non-empty token")
     app = FastAPI(title="sb3-icopro labeling", docs_url=None, redoc_url=None, openapi_url=None)
-    cookie = cookie_name(token)
 
     @app.middleware("http")
     async def guard(request: Request, call_next: Any) -> Response:
-        from_query = request.url.path == "/" and "token" in request.query_params
-        given = request.query_params.get("token") if from_query else None
-        given = given or request.headers.get(TOKEN_HEADER) or request.cookies.get(cookie)
-        if not given:
-            response: Response = JSONResponse(
-                {"detail": "Open the URL the run printed: it carries the token (…/?token=...)"}, status_code=401
+        given = request.headers.get(TOKEN_HEADER)
+        if not request.url.path.startswith("/api/"):  # the page's files: the same for every run
+            response: Response = await call_next(request)
+        elif not given:
+            response = JSONResponse(
+                {"detail": f"No {TOKEN_HEADER} header: open the URL the run printed, it carries the token (…/?token=...)"},
+                status_code=401,
             )
         elif not secrets.compare_digest(given.encode(), token.encode()):
             response = JSONResponse({"detail": "Wrong token"}, status_code=403)
@@ -138,8 +135,6 @@ def create_app(state: LabelingState, token: str, max_body_bytes: int = MAX_BODY_
             response = JSONResponse({"detail": f"Request body over {max_body_bytes} bytes"}, status_code=413)
         else:
             response = await call_next(request)
-            if from_query:
-                response.set_cookie(cookie, token, httponly=True, samesite="strict", path="/")
         for name, value in _SECURITY_HEADERS.items():
             response.headers.setdefault(name, value)
         response.headers.setdefault("Cache-Control", "no-store")
@@ -204,12 +199,14 @@ def create_app(state: LabelingState, token: str, max_body_bytes: int = MAX_BODY_
             result = await run_in_threadpool(state.submit, iteration, segment_index, correction, batch_id)
         except SubmitError as error:
             return JSONResponse({"detail": error.message}, status_code=error.status)
+        snapshot = await run_in_threadpool(state.snapshot)  # so the page's header shows this answer at once
         return JSONResponse(
             {
                 "status": result.status,
                 "iteration": result.iteration,
                 "segment_index": result.segment_index,
                 "n_labels": result.n_labels,
+                "state": snapshot,
             }
         )
 

@@ -38,10 +38,11 @@ class BatchFormatError(ValueError):
     """A pending-batch folder is damaged or was written by something else."""
 
 
-def action_names_for(query: Query, n_actions: int) -> list[str]:
-    """The names the page shows: the environment's (Atari meanings, highway meta-actions), else ``action k``."""
-    names = list(query.action_names) if query.action_names else []
-    return [str(names[k]) if k < len(names) else f"action {k}" for k in range(n_actions)]
+def action_names_for(query: Query, n_actions: int, names: Sequence[str] | None = None) -> list[str]:
+    """The names the page shows: ``names`` when given, else the query's (the env's: Atari meanings, highway
+    meta-actions, CartPole's "push left" / "push right"), else ``action k``."""
+    chosen = list(names) if names else list(query.action_names) if query.action_names else []
+    return [str(chosen[k]) if k < len(chosen) else f"action {k}" for k in range(n_actions)]
 
 
 @dataclass
@@ -73,13 +74,21 @@ class PendingBatch:
     _png: dict[tuple[int, int], bytes] = field(default_factory=dict, repr=False)
 
     @classmethod
-    def from_queries(cls, queries: Sequence[Query], run_id: str, n_actions: int, timeout: float | None = None) -> PendingBatch:
+    def from_queries(
+        cls,
+        queries: Sequence[Query],
+        run_id: str,
+        n_actions: int,
+        timeout: float | None = None,
+        action_names: Sequence[str] | None = None,
+    ) -> PendingBatch:
         """Build a batch from the labeler's queries, encoding every frame as PNG once.
 
         :param queries: the queries (all of one iteration)
         :param run_id: the run that asks
         :param n_actions: size of the discrete action space
         :param timeout: seconds until unanswered queries are skipped, ``None`` for no limit
+        :param action_names: the names to show, instead of the queries' own
         """
         if not queries:
             raise ValueError("A batch needs at least one query")
@@ -96,7 +105,7 @@ class PendingBatch:
             run_id=run_id,
             iteration=int(queries[0].iteration),
             n_actions=n_actions,
-            action_names=action_names_for(queries[0], n_actions),
+            action_names=action_names_for(queries[0], n_actions, action_names),
             queries=list(queries),
             created_at=now,
             deadline=None if timeout is None else now + timeout,

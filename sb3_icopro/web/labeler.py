@@ -54,8 +54,10 @@ class WebLabeler(Labeler):
         makes a random one (keep it out of config files: rl-zoo3 prints and saves hyperparameters)
     :param timeout: seconds a batch waits for answers before the unanswered queries are skipped; ``None`` waits
         for ever
-    :param n_actions: size of the discrete action space; ``None`` takes it from the queries' action names (give it
-        for environments without action names, e.g. CartPole)
+    :param n_actions: size of the discrete action space; ``None`` takes it from ``action_names`` or the queries
+        (ICoPro tells them; give it when calling :meth:`label` with queries that do not say)
+    :param action_names: the name of each action, as the page shows it; ``None`` takes the environment's (Atari's
+        action meanings, highway-env's meta-actions, "push left" / "push right" for CartPole), else ``action k``
     :param max_labels: the label budget shown on the page (set it to the model's ``max_labels``); ``None``: none
     :param labeler_name: the name answers are recorded under
     :param poll_interval: seconds between checks of the store for answers given through another server
@@ -75,6 +77,7 @@ class WebLabeler(Labeler):
         token: str | None = None,
         timeout: float | None = None,
         n_actions: int | None = None,
+        action_names: Sequence[str] | None = None,
         max_labels: int | None = None,
         labeler_name: str = "WebLabeler",
         poll_interval: float = 0.5,
@@ -85,6 +88,11 @@ class WebLabeler(Labeler):
             raise ValueError(f"timeout must be None or >= 0 seconds, got {timeout}")
         if n_actions is not None and n_actions < 1:
             raise ValueError(f"n_actions must be >= 1, got {n_actions}")
+        if action_names is not None:
+            if isinstance(action_names, str) or not all(isinstance(name, str) and name for name in action_names):
+                raise ValueError(f"action_names must be a list of non-empty strings, got {action_names!r}")
+            if n_actions is not None and len(action_names) != n_actions:
+                raise ValueError(f"{len(action_names)} action_names for n_actions={n_actions}: give one name per action")
         self.run_dir = pathlib.Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         if isinstance(label_store, LabelStore):
@@ -98,6 +106,7 @@ class WebLabeler(Labeler):
         self.store_path = store_path.resolve()
         self.timeout = timeout
         self.n_actions = n_actions
+        self.action_names = None if action_names is None else list(action_names)
         self._labeler_name = labeler_name
         self.poll_interval = poll_interval
         self.n_asked = 0
@@ -188,6 +197,8 @@ class WebLabeler(Labeler):
     def _action_count(self, queries: Sequence[Query]) -> int:
         if self.n_actions is not None:
             return self.n_actions
+        if self.action_names is not None:
+            return len(self.action_names)
         from_query = getattr(queries[0], "n_actions", None)
         if from_query:
             return int(from_query)
@@ -207,7 +218,9 @@ class WebLabeler(Labeler):
             return []
         if self._server is None:
             raise LabelingInterrupted("The web labeler is closed")
-        batch = PendingBatch.from_queries(queries, self.run_id, self._action_count(queries), self.timeout)
+        batch = PendingBatch.from_queries(
+            queries, self.run_id, self._action_count(queries), self.timeout, action_names=self.action_names
+        )
         try:
             batch.save(self.pending_dir)
         except OSError as error:  # the page still works; only a standalone server or a restart could not serve it
@@ -236,6 +249,10 @@ class WebLabeler(Labeler):
                 self.n_timed_out,
             )
         return [answers[query.segment_index] for query in queries]
+
+    def training_ended(self) -> None:
+        """``learn()`` has returned: the page says the run has finished (until a new batch comes)."""
+        self.state.finish_run()
 
     def __repr__(self) -> str:
         where = self.url_without_token if self._server is not None else "closed"

@@ -22,7 +22,7 @@ import numpy as np
 
 from sb3_icopro.labelers.base import Correction, InvalidCorrectionError, Query, validate_corrections
 from sb3_icopro.labelers.store import LabelStore, LabelStoreConflictError, LabelStoreError, StoredAnswer
-from sb3_icopro.web.batch import BatchFormatError, PendingBatch
+from sb3_icopro.web.batch import BatchFormatError, PendingBatch, action_names_for
 
 logger = logging.getLogger(__name__)
 
@@ -147,6 +147,8 @@ class LabelingState:
     :param labeler_name: the name answers are recorded under
     :param pending_dir: a standalone server reads the pending batch from this folder (re-read when it changes)
     :param read_only: refuse every answer (a server that only shows a run)
+    :param action_names: the names to show for the actions of batches read from ``pending_dir`` (instead of the
+        names the batch was written with)
     """
 
     def __init__(
@@ -156,8 +158,10 @@ class LabelingState:
         labeler_name: str = "WebLabeler",
         pending_dir: str | pathlib.Path | None = None,
         read_only: bool = False,
+        action_names: Sequence[str] | None = None,
     ) -> None:
         self.store = store
+        self.action_names = None if action_names is None else list(action_names)
         self.max_labels = max_labels
         self.labeler_name = labeler_name
         self.pending_dir = None if pending_dir is None else pathlib.Path(pending_dir)
@@ -169,6 +173,7 @@ class LabelingState:
         self._answers: dict[int, Correction] = {}
         self._batch_open = False
         self._closed = False
+        self._run_finished = False
 
     @property
     def run_id(self) -> str:
@@ -186,6 +191,7 @@ class LabelingState:
             if self._closed:
                 raise LabelingInterrupted("The web labeler is closed")
             self._batch, self._answers, self._batch_open = batch, {}, True
+            self._run_finished = False
             self._refresh_locked()
             self._changed.notify_all()
 
@@ -250,6 +256,12 @@ class LabelingState:
             self._changed.notify_all()
             return answers
 
+    def finish_run(self) -> None:
+        """Training has ended (``learn()`` returned): the page says so until a new batch is published."""
+        with self._lock:
+            self._run_finished = True
+            self._changed.notify_all()
+
     def close(self) -> None:
         """Wake a waiting labeler with :class:`LabelingInterrupted`; refuse further answers."""
         with self._lock:
@@ -283,6 +295,8 @@ class LabelingState:
                 batch = PendingBatch.load(self.pending_dir)
             except BatchFormatError as error:
                 logger.warning("Not serving %s: %s", self.pending_dir, error)
+        if batch is not None and self.action_names is not None:
+            batch.action_names = action_names_for(batch.queries[0], batch.n_actions, self.action_names)
         if batch is not None and batch.run_id != self.run_id:
             logger.warning("Not serving %s: its batch belongs to run %s, not %s", self.pending_dir, batch.run_id, self.run_id)
             batch = None
@@ -307,6 +321,7 @@ class LabelingState:
                 "max_labels": self.max_labels,
                 "budget_left": None if self.max_labels is None else max(self.max_labels - n_labels, 0),
                 "timed_out": self.n_timed_out,
+                "run_finished": self._run_finished,
                 "batch": None,
             }
             if batch is None:

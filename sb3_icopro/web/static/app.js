@@ -1,9 +1,13 @@
 // The labeling page: shows the pending segments, lets a person correct actions, sends the answers.
 // Plain JS, no build step. Everything the server sends is put into the page as text, never as HTML.
+// The run's token arrives once in the URL (?token=...). It is kept in this tab's sessionStorage, which belongs to
+// this origin (port included), and sent as a header: never in a cookie, which every port of the host would receive.
 "use strict";
 
 (() => {
   const POLL_MS = 1500;
+  const TOKEN_KEY = "sb3-icopro-label-token";
+  const TOKEN_HEADER = "X-Label-Token";
   const $ = (id) => document.getElementById(id);
 
   const ui = {
@@ -16,17 +20,32 @@
     historyCount: -1,
     sending: false,
     answeredAt: 0,      // when the last answer was stored (performance.now())
+    connected: null,    // null before the first reply, then whether the last call reached the server
+    lostSince: null,    // when the connection was lost (Date)
+    refused: null,      // the server's word when it refuses the token (401, 403)
+    frames: new Map(),  // frame path -> Promise of an object URL (frames are fetched with the token header)
   };
 
-  // The token came in the URL once; the server has set a cookie, so drop it from the address bar and history.
-  if (new URLSearchParams(location.search).has("token")) {
-    history.replaceState(null, "", location.pathname);
+  const params = new URLSearchParams(location.search);
+  if (params.has("token")) {
+    sessionStorage.setItem(TOKEN_KEY, params.get("token"));
+    history.replaceState(null, "", location.pathname);  // out of the address bar and the history
   }
+  const token = sessionStorage.getItem(TOKEN_KEY) || "";
 
   // ------------------------------------------------------------------------------------------ server calls
+  function api(path, options = {}) {
+    const headers = { ...(options.headers || {}), [TOKEN_HEADER]: token };
+    return fetch(path, { ...options, headers, credentials: "omit", cache: "no-store" });
+  }
+
   async function getJSON(path) {
-    const response = await fetch(path, { credentials: "same-origin", cache: "no-store" });
-    if (!response.ok) throw new Error(await errorText(response));
+    const response = await api(path);
+    if (!response.ok) {
+      const error = new Error(await errorText(response));
+      error.status = response.status;
+      throw error;
+    }
     return response.json();
   }
 
@@ -44,10 +63,10 @@
     try {
       const server = await getJSON("/api/state");
       if (asked < ui.answeredAt) return;  // asked before our last answer was stored: out of date
-      onState(server);
       setConnection(true);
+      onState(server);
     } catch (error) {
-      setConnection(false, error.message);
+      setConnection(false, error);
     }
   }
 
@@ -56,10 +75,42 @@
     setTimeout(poll, POLL_MS);
   }
 
-  function setConnection(ok, why) {
+  function setConnection(ok, error) {
+    const changed = ok !== ui.connected;
+    ui.connected = ok;
+    ui.refused = !ok && error && (error.status === 401 || error.status === 403) ? error.message : null;
+    if (ok) ui.lostSince = null;
+    else if (!ui.lostSince) ui.lostSince = new Date();
     const el = $("connection");
-    el.textContent = ok ? `run ${ui.server.run_id.slice(0, 12)} · connected` : `not connected (${why || "server gone"})`;
+    el.textContent = ok ? "connected" : ui.refused ? "refused" : "not connected";
     el.classList.toggle("lost", !ok);
+    if (changed) {
+      renderBanner();
+      if (query()) renderAnswer();
+    }
+  }
+
+  // Frames need the token header, so they are fetched, not linked: an <img src> would send no header.
+  function frameSrc(path) {
+    if (!ui.frames.has(path)) {
+      const url = api(path).then((response) => {
+        if (!response.ok) throw new Error(`${response.status}`);
+        return response.blob();
+      }).then((blob) => URL.createObjectURL(blob));
+      url.catch(() => ui.frames.delete(path));  // asked again next time
+      ui.frames.set(path, url);
+    }
+    return ui.frames.get(path);
+  }
+
+  function showImage(img, path) {
+    img.dataset.path = path;
+    frameSrc(path).then((url) => { if (img.dataset.path === path) img.src = url; }, () => {});
+  }
+
+  function forgetFrames() {
+    for (const url of ui.frames.values()) url.then((u) => URL.revokeObjectURL(u), () => {});
+    ui.frames.clear();
   }
 
   // ------------------------------------------------------------------------------------------------- state
@@ -85,6 +136,7 @@
       $("segment-list").replaceChildren();
     } else if (b.batch_id !== ui.batchId) {
       ui.batchId = b.batch_id;
+      forgetFrames();
       delete $("idle-text").dataset.finished;
       ui.drafts.clear();
       ui.current = Math.max(0, b.queries.findIndex((q) => !q.answer));
@@ -99,6 +151,7 @@
       renderAnswer();
     }
     renderIdle();
+    renderBanner();
     if (server.answers_given !== ui.historyCount) {
       ui.historyCount = server.answers_given;
       loadHistory();
@@ -112,7 +165,48 @@
     $("stat-left").textContent = b ? `${b.n_left} of ${b.n_queries}` : "none pending";
     $("stat-labels").textContent = `${s.labels_given} (${s.answers_given} answer${s.answers_given === 1 ? "" : "s"})`;
     $("stat-budget").textContent = s.budget_left === null ? "no limit" : `${s.budget_left} of ${s.max_labels}`;
-    $("stat-time").textContent = b && b.seconds_left !== null ? formatSeconds(b.seconds_left) : "no limit";
+    $("stat-time").textContent = timeLeft(s, b);
+  }
+
+  function timeLeft(s, b) {
+    if (!b) return "–";
+    if (s.mode === "standalone" && !b.asker_running) return "run not running";
+    if (!b.open) return s.read_only ? "read-only" : "timed out";
+    return b.seconds_left === null ? "no limit" : formatSeconds(b.seconds_left);
+  }
+
+  // One banner says what the page can do now, when it cannot do everything: the worst news first.
+  function renderBanner() {
+    const s = ui.server;
+    const b = batch();
+    let text = "";
+    let kind = "warning";
+    if (ui.connected === false && s && s.run_finished) {
+      [text, kind] = ["Run finished, and its labeling server has stopped: there is nothing more to label.", "finished"];
+    } else if (ui.connected === false && ui.refused) {
+      text = `The server refuses this page (${ui.refused}). Open the URL the run printed, with its ?token=...`;
+      kind = "error";
+    } else if (ui.connected === false) {
+      text = `The labeling server is not reachable (since ${ui.lostSince.toLocaleTimeString()}): nothing can be ` +
+        "stored until it is back. Answers already stored are safe; the page keeps trying.";
+      kind = "error";
+    } else if (!s) {
+      return;
+    } else if (s.run_finished) {
+      text = "Run finished: training is over, no more segments will come. The answers given are in the label store.";
+      kind = "finished";
+    } else if (b && s.mode === "standalone" && !b.asker_running) {
+      text = `The run that asked for these segments (pid ${b.asker_pid}) is not running. Answers given here are ` +
+        "still stored in the label store, and a run resumed with RecordedLabeler replays them.";
+    } else if (s.read_only) {
+      text = "Read-only: this server shows the run and takes no answers.";
+    } else if (b && !b.open && b.n_left > 0) {
+      text = "This batch no longer takes answers: the wait timed out, and its unanswered segments were skipped.";
+    }
+    const el = $("banner");
+    el.textContent = text;
+    el.className = kind;
+    el.hidden = !text;
   }
 
   function formatSeconds(seconds) {
@@ -127,16 +221,14 @@
     if (s.mode === "standalone") parts.push("standalone server");
     if (s.read_only) parts.push("read-only");
     const b = s.batch;
-    if (b && s.mode === "standalone" && !b.asker_running) {
-      parts.push(`the run that asked (pid ${b.asker_pid}) is not running: answers given here are stored, and a run ` +
-        "resumed with RecordedLabeler uses them");
-    }
+    if (b && s.mode === "standalone" && !b.asker_running) parts.push(`the run that asked (pid ${b.asker_pid}) is not running`);
     $("run-text").textContent = parts.join(" · ");
     const finished = $("idle-text").dataset.finished;
-    $("idle-text").textContent = s.mode === "standalone"
-      ? "No batch is waiting in this run directory. Stored answers are listed below."
-      : (finished ? `Iteration ${finished} is done: training goes on. ` : "") +
-        "Waiting for the agent's next batch of segments…";
+    let idle;
+    if (s.run_finished) idle = "Run finished: training is over. The answers stored for this run are listed below.";
+    else if (s.mode === "standalone") idle = "No batch is waiting in this run directory. Stored answers are listed below.";
+    else idle = (finished ? `Iteration ${finished} is done: training goes on. ` : "") + "Waiting for the agent's next batch of segments…";
+    $("idle-text").textContent = idle;
   }
 
   // --------------------------------------------------------------------------------------------- rendering
@@ -194,7 +286,7 @@
       li.dataset.step = String(step);
       if (q.has_frames) {
         const img = document.createElement("img");
-        img.src = frameUrl(q, step);
+        showImage(img, frameUrl(q, step));
         img.alt = `step ${step}`;
         img.addEventListener("load", () => li.classList.toggle("pixel", img.naturalWidth < 320));
         li.append(img);
@@ -208,15 +300,16 @@
       agent.title = agent.textContent;
       const select = document.createElement("select");
       select.setAttribute("aria-label", `Correction for step ${step}`);
+      // The agent's own action is [keep]: choosing it changes nothing, so it is not offered as a correction.
       const keep = document.createElement("option");
       keep.value = "keep";
-      keep.textContent = "[keep]";
+      keep.textContent = `[keep] ${actionName(q.actions[step])}`;
       select.append(keep);
       for (let action = 0; action < b.n_actions; action++) {
+        if (action === q.actions[step]) continue;
         const option = document.createElement("option");
         option.value = String(action);
-        option.textContent = `${action < 10 ? action + ": " : ""}${actionName(action)}` +
-          (action === q.actions[step] ? " (agent)" : "");
+        option.textContent = `${action < 10 ? action + ": " : ""}${actionName(action)}`;
         select.append(option);
       }
       select.addEventListener("change", () => {
@@ -241,7 +334,7 @@
       const chosen = given ? (given[String(step)] ?? null) : (d.choices.has(step) ? d.choices.get(step) : null);
       const select = li.querySelector("select");
       select.value = chosen === null ? "keep" : String(chosen);
-      select.disabled = Boolean(q.answer);
+      select.disabled = !canAnswer(q);
       li.classList.toggle("corrected", chosen !== null && (given !== null || d.mode !== "no"));
       li.classList.toggle("current", step === ui.frame);
     }
@@ -255,7 +348,7 @@
     ui.frame = Math.max(0, Math.min(step, q.length - 1));
     if (q.has_frames) {
       const img = $("frame");
-      img.src = frameUrl(q, ui.frame);
+      showImage(img, frameUrl(q, ui.frame));
       img.onload = () => img.classList.toggle("pixel", img.naturalWidth < 320);
     }
     const overlay = $("overlay");
@@ -289,12 +382,14 @@
     const d = draftOf(q);
     $("btn-yes").classList.toggle("selected", q.answer ? q.answer.answer === "corrected" : d.mode === "yes");
     $("btn-no").classList.toggle("selected", q.answer ? q.answer.answer === "all_good" : d.mode === "no");
-    const canAnswer = !q.answer && b.open;
-    for (const id of ["btn-yes", "btn-no", "btn-skip"]) $(id).disabled = !canAnswer;
-    $("btn-submit").disabled = !canAnswer || ui.sending || !(d.mode === "no" || (d.mode === "yes" && d.choices.size > 0));
+    const open = canAnswer(q);
+    for (const id of ["btn-yes", "btn-no", "btn-skip"]) $(id).disabled = !open;
+    $("btn-submit").disabled = !open || ui.sending || !(d.mode === "no" || (d.mode === "yes" && d.choices.size > 0));
     let summary;
     if (q.answer) {
       summary = `Answered and stored: ${describe(q.answer.answer, Object.keys(q.answer.actions).length, q.length)}.`;
+    } else if (!ui.connected) {
+      summary = "Not connected to the labeling server: nothing can be stored now.";
     } else if (!b.open) {
       summary = b.n_left > 0 && !ui.server.read_only
         ? "This batch no longer takes answers (the wait timed out)."
@@ -311,6 +406,11 @@
     }
     $("answer-summary").textContent = summary;
     renderCards();
+  }
+
+  // Whether an answer to q could be stored now: not answered yet, the batch open, the server reachable.
+  function canAnswer(q) {
+    return Boolean(ui.connected) && !q.answer && batch().open;
   }
 
   function describe(kind, nCorrections, length) {
@@ -337,7 +437,7 @@
 
   function setMode(mode) {
     const q = query();
-    if (!q || q.answer || !batch().open) return;
+    if (!q || !canAnswer(q)) return;
     draftOf(q).mode = mode;
     renderSegmentList();
     renderAnswer();
@@ -347,12 +447,17 @@
   function setChoice(step, action) {
     const q = query();
     if (!q) return;
-    if (q.answer || !batch().open) {
-      showMessage("This segment is already answered: its answer is stored and final.", "error");
+    if (!canAnswer(q)) {
+      showMessage(q.answer ? "This segment is already answered: its answer is stored and final."
+        : "Nothing can be stored now (see the banner).", "error");
       renderCards();
       return;
     }
     if (action !== null && (action < 0 || action >= batch().n_actions)) return;
+    if (action === q.actions[step]) {
+      action = null;  // the agent's own action: no change, so no correction
+      showMessage(`Step ${step}: ${actionName(q.actions[step])} is what the agent did, so the step keeps it (no correction).`);
+    }
     const d = draftOf(q);
     if (action === null) d.choices.delete(step);
     else {
@@ -367,7 +472,8 @@
   function cycleChoice(direction) {
     const q = query();
     if (!q) return;
-    const options = [null, ...Array.from({ length: batch().n_actions }, (_, k) => k)];
+    const others = Array.from({ length: batch().n_actions }, (_, k) => k).filter((k) => k !== q.actions[ui.frame]);
+    const options = [null, ...others];
     const d = draftOf(q);
     const now = d.choices.has(ui.frame) ? d.choices.get(ui.frame) : null;
     const next = options[(options.indexOf(now) + direction + options.length) % options.length];
@@ -399,7 +505,7 @@
   async function submit(kind) {
     const q = query();
     const b = batch();
-    if (!q || q.answer || !b.open || ui.sending) return;
+    if (!q || !canAnswer(q) || ui.sending) return;
     const d = draftOf(q);
     kind = kind || (d.mode === "no" ? "all_good" : d.mode === "yes" ? "corrected" : null);
     if (kind === null) {
@@ -417,9 +523,8 @@
     renderAnswer();
     showMessage("Sending…");
     try {
-      const response = await fetch("/api/answers", {
+      const response = await api("/api/answers", {
         method: "POST",
-        credentials: "same-origin",
         headers: { "Content-Type": "application/json" },
         body: JSON.stringify(body),
       });
@@ -429,19 +534,24 @@
       }
       const result = await response.json();
       ui.answeredAt = performance.now();
+      setConnection(true);
       q.answer = { answer: kind, actions };
-      showMessage(`Stored: segment ${q.segment_index}, ${describe(kind, Object.keys(actions).length, q.length)}.`, "ok");
-      const next = b.queries.findIndex((other) => !other.answer);
-      renderSegmentList();
-      if (next >= 0) selectSegment(next);
-      else renderAnswer();
-      if (result.status === "already_stored") showMessage(`Segment ${q.segment_index} was already stored with this answer.`, "ok");
-      void refresh();
+      onState(result.state);  // the header, the list and the history as they are with this answer
+      const now = batch();
+      if (now && now.batch_id === b.batch_id) {
+        const next = now.queries.findIndex((other) => !other.answer);
+        if (next >= 0 && next !== ui.current) selectSegment(next);
+        else renderAnswer();
+      }
+      showMessage(result.status === "already_stored"
+        ? `Segment ${q.segment_index} was already stored with this answer.`
+        : `Stored: segment ${q.segment_index}, ${describe(kind, Object.keys(actions).length, q.length)}.`, "ok");
     } catch (error) {
+      setConnection(false, error);
       showMessage(`Not stored — ${error.message}. Try again.`, "error");
     } finally {
       ui.sending = false;
-      renderAnswer();
+      if (query()) renderAnswer();
     }
   }
 
@@ -476,12 +586,13 @@
     "btn-no": () => setMode("no"),
     "btn-submit": () => submit(),
     "btn-skip": () => submit("skipped"),
-    "help-toggle": () => { $("help").hidden = !$("help").hidden; },
+    "help-toggle": toggleHelp,
+    "help-close": toggleHelp,
   };
   for (const [id, handler] of Object.entries(clicks)) {
     $(id).addEventListener("click", (event) => {
       event.currentTarget.blur();  // so Space and Enter stay the page's shortcuts
-      if (id === "help-toggle" || query()) handler();
+      if (id.startsWith("help-") || query()) handler();
     });
   }
   $("speed").addEventListener("change", () => {
@@ -492,8 +603,8 @@
   document.addEventListener("keydown", (event) => {
     if (event.ctrlKey || event.metaKey || event.altKey) return;
     const key = event.key;
-    if (key === "?") {
-      $("help").hidden = !$("help").hidden;
+    if (key === "?" || (key === "Escape" && !$("help").hidden)) {
+      toggleHelp();
       event.preventDefault();
       return;
     }
@@ -518,5 +629,12 @@
     if (handled) event.preventDefault();
   });
 
+  function toggleHelp() {
+    $("help").hidden = !$("help").hidden;
+  }
+
+  if (!token) {
+    setConnection(false, { status: 401, message: "this tab has no token" });
+  }
   poll();
 })();
