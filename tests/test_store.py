@@ -272,6 +272,9 @@ def test_salvage_recovers_every_answer_lying_in_the_whole_pages_of_a_truncated_s
         assert report.lost_queries == tuple(sorted(("r", *key) for key in set(original) - intact))
         figures[name] = report.answers
     print(f"salvage of 60 answers in {len(data) // page} pages, answers recovered per cut: {figures}")
+    (tmp_path / "header.sqlite").write_bytes(data[:50])
+    with pytest.raises(LabelStoreCorruptError, match="nothing to salvage"):
+        LabelStore.salvage(tmp_path / "header.sqlite", tmp_path / "nothing.sqlite")
     assert figures["1 byte"] >= 55 and figures["10 pages"] > 0
 
 

@@ -12,6 +12,7 @@ from sb3_icopro.labelers.callback import LabelerCallback
 from sb3_icopro.labelers.imperfect import BudgetedLabeler, LabelerWrapper, NoisyLabeler, PartialLabeler, labels_added_by
 from sb3_icopro.labelers.oracle import OracleLabeler, algorithm_class, q_values_of
 from sb3_icopro.labelers.recorded import RecordedLabeler
+from sb3_icopro.labelers.salvage import SalvageReport
 from sb3_icopro.labelers.store import (
     InterruptedWrite,
     LabelStore,
@@ -41,6 +42,7 @@ __all__ = [
     "PartialLabeler",
     "Query",
     "RecordedLabeler",
+    "SalvageReport",
     "StoredAnswer",
     "StoredLabel",
     "algorithm_class",
