@@ -60,19 +60,24 @@
 
   async function refresh() {
     const asked = performance.now();
+    let server;
     try {
-      const server = await getJSON("/api/state");
-      if (asked < ui.answeredAt) return;  // asked before our last answer was stored: out of date
-      setConnection(true);
-      onState(server);
+      server = await getJSON("/api/state");
     } catch (error) {
       setConnection(false, error);
+      return;
     }
+    if (asked < ui.answeredAt) return;  // asked before our last answer was stored: out of date
+    setConnection(true);
+    onState(server);  // an error here is the page's own: reported as one, not as a lost connection
   }
 
   async function poll() {
-    await refresh();
-    setTimeout(poll, POLL_MS);
+    try {
+      await refresh();
+    } finally {
+      setTimeout(poll, POLL_MS);
+    }
   }
 
   function setConnection(ok, error) {
@@ -522,37 +527,37 @@
     ui.sending = true;
     renderAnswer();
     showMessage("Sending…");
+    let result = null;
     try {
       const response = await api("/api/answers", {
         method: "POST",
         headers: { "Content-Type": "application/json" },
         body: JSON.stringify(body),
       });
-      if (!response.ok) {
-        showMessage(`Not stored — ${await errorText(response)}`, "error");
-        return;
-      }
-      const result = await response.json();
-      ui.answeredAt = performance.now();
-      setConnection(true);
-      q.answer = { answer: kind, actions };
-      onState(result.state);  // the header, the list and the history as they are with this answer
-      const now = batch();
-      if (now && now.batch_id === b.batch_id) {
-        const next = now.queries.findIndex((other) => !other.answer);
-        if (next >= 0 && next !== ui.current) selectSegment(next);
-        else renderAnswer();
-      }
-      showMessage(result.status === "already_stored"
-        ? `Segment ${q.segment_index} was already stored with this answer.`
-        : `Stored: segment ${q.segment_index}, ${describe(kind, Object.keys(actions).length, q.length)}.`, "ok");
-    } catch (error) {
+      if (response.ok) result = await response.json();
+      else showMessage(`Not stored — ${await errorText(response)}`, "error");
+    } catch (error) {  // the request did not reach the server, or its reply was cut
       setConnection(false, error);
       showMessage(`Not stored — ${error.message}. Try again.`, "error");
-    } finally {
-      ui.sending = false;
-      if (query()) renderAnswer();
     }
+    ui.sending = false;
+    if (result === null) {
+      if (query()) renderAnswer();
+      return;
+    }
+    ui.answeredAt = performance.now();
+    setConnection(true);
+    q.answer = { answer: kind, actions };
+    onState(result.state);  // the header, the list and the history as they are with this answer
+    const now = batch();
+    if (now && now.batch_id === b.batch_id) {
+      const next = now.queries.findIndex((other) => !other.answer);
+      if (next >= 0 && next !== ui.current) selectSegment(next);
+      else renderAnswer();
+    }
+    showMessage(result.status === "already_stored"
+      ? `Segment ${q.segment_index} was already stored with this answer.`
+      : `Stored: segment ${q.segment_index}, ${describe(kind, Object.keys(actions).length, q.length)}.`, "ok");
   }
 
   async function loadHistory() {
