@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import select
@@ -196,10 +197,109 @@ def test_salvage_copies_what_is_intact(tmp_path):
     connection.close()
     with LabelStore(path) as store, pytest.raises(LabelStoreCorruptError, match=f"label {victim} fails its checksum|of label"):
         list(store.labels())
-    counts = LabelStore.salvage(path, tmp_path / "salvaged.sqlite")
-    assert counts == {"answers": 11, "dropped": 1}
+    report = LabelStore.salvage(path, tmp_path / "salvaged.sqlite")
+    assert (report.answers, report.dropped, report.pages_missing) == (11, 1, 0)
+    assert report.lost_queries == (("r", 1, 1),)  # the answer with the zeroed observation
     salvaged = LabelStore(tmp_path / "salvaged.sqlite")
     assert salvaged.runs() == ["r"] and len(salvaged) == 27 - 6  # the lost answer was an "all good" segment of 6
+
+
+def _pages_of_rows(connection: sqlite3.Connection, table: str) -> dict[int, set[int]]:
+    """rowid -> the pages holding the row (its leaf page and overflow pages), from SQLite's own dbstat table.
+
+    dbstat lists a table's pages by their path in the b-tree: leaves in rowid order with their cell counts, and
+    each overflow page under the cell it continues.
+    """
+    stat = connection.execute("SELECT path, pageno, pagetype, ncell FROM dbstat WHERE name=? ORDER BY path", (table,))
+    leaves, overflow = [], {}
+    for path, page, kind, n_cells in stat:
+        if kind == "leaf":
+            leaves.append((path, page, n_cells))
+        elif kind == "overflow":
+            leaf, cell = path.rsplit("/", 1)
+            overflow.setdefault((leaf + "/", int(cell.split("+")[0], 16)), set()).add(page)
+    rowids = iter(row[0] for row in connection.execute(f"SELECT rowid FROM {table} ORDER BY rowid"))
+    return {next(rowids): {page, *overflow.get((path, cell), ())} for path, page, n in leaves for cell in range(n)}
+
+
+def _last_page_of_answers(path) -> dict[tuple[int, int], int]:
+    """(iteration, segment) -> the last page any row of the answer lies on (its row, labels, observations)."""
+    connection = sqlite3.connect(path)
+    pages = {table: _pages_of_rows(connection, table) for table in ("answers", "labels", "observations")}
+    last = {}
+    for answer_id, iteration, segment in connection.execute("SELECT id, iteration, segment_index FROM answers"):
+        rows = [pages["answers"][answer_id]]
+        for (label_id,) in connection.execute("SELECT id FROM labels WHERE answer_id=?", (answer_id,)):
+            rows.append(pages["labels"][label_id])
+            observations = connection.execute("SELECT rowid FROM observations WHERE label_id=?", (label_id,))
+            rows += [pages["observations"][rowid] for (rowid,) in observations]
+        last[(iteration, segment)] = max(max(row) for row in rows)
+    assert connection.execute("PRAGMA freelist_count").fetchone()[0] == 0
+    connection.close()
+    return last
+
+
+def test_salvage_recovers_every_answer_lying_in_the_whole_pages_of_a_truncated_store(tmp_path):
+    path = tmp_path / "labels.sqlite"
+    with LabelStore(path, run_id="r") as store:
+        for iteration in range(1, 16):
+            batch = [make_query(iteration, segment, length=20, shape=(100,)) for segment in range(len(ANSWERS))]
+            store.record(batch, ANSWERS, labeler_name="scripted")
+        original = {(a.iteration, a.segment_index): a.correction for a in store.answers()}
+        observations = {(lb.iteration, lb.segment_index, lb.step): lb.observation.tobytes() for lb in store.labels()}
+    assert len(original) == 60
+    last_page = _last_page_of_answers(path)
+    data = path.read_bytes()
+    page = 4096
+    cuts = {"1 byte": len(data) - 1, "1 page": len(data) - page, "10 pages": len(data) - 10 * page, "half": len(data) // 2}
+    cuts.update({f"byte {cut}": cut for cut in np.random.default_rng(0).integers(10 * page, len(data), 3).tolist()})
+    figures = {}
+    for name, cut in cuts.items():
+        damaged, salvaged = tmp_path / f"cut{cut}.sqlite", tmp_path / f"salvaged{cut}.sqlite"
+        damaged.write_bytes(data[:cut])
+        with pytest.raises(LabelStoreCorruptError):
+            LabelStore(damaged)
+        report = LabelStore.salvage(damaged, salvaged)
+        assert damaged.read_bytes() == data[:cut]  # only read
+        intact = {key for key, last in last_page.items() if last <= cut // page}
+        with LabelStore(salvaged) as store:
+            got = {(a.iteration, a.segment_index): a.correction for a in store.answers("r")}
+            got_observations = {(lb.iteration, lb.segment_index, lb.step): lb.observation.tobytes() for lb in store.labels()}
+        assert set(got) == intact, name
+        assert got == {key: original[key] for key in intact}
+        assert got_observations == {key: value for key, value in observations.items() if key[:2] in intact}
+        assert (report.answers, report.dropped, report.pages) == (len(intact), 60 - len(intact), cut // page)
+        assert report.lost_queries == tuple(sorted(("r", *key) for key in set(original) - intact))
+        figures[name] = report.answers
+    print(f"salvage of 60 answers in {len(data) // page} pages, answers recovered per cut: {figures}")
+    (tmp_path / "header.sqlite").write_bytes(data[:50])
+    with pytest.raises(LabelStoreCorruptError, match="nothing to salvage"):
+        LabelStore.salvage(tmp_path / "header.sqlite", tmp_path / "nothing.sqlite")
+    assert figures["1 byte"] >= 55 and figures["10 pages"] > 0
+
+
+def test_salvage_of_a_copy_taken_mid_write_holds_only_committed_answers(tmp_path):
+    path = tmp_path / "labels.sqlite"
+    store = LabelStore(path, run_id="r")
+    fill(store, iterations=2)
+    # A write in progress whose pages spill into the file before it commits: the journal holds what they were.
+    store._connection.execute("PRAGMA cache_size=2")
+    store._connection.execute("BEGIN IMMEDIATE")
+    for segment in range(20):
+        store._insert_answer(make_query(9, segment, shape=(300,)), Correction(), "uncommitted", time.time())
+    copy = tmp_path / "copy"
+    copy.mkdir()
+    for name in ("labels.sqlite", "labels.sqlite-journal"):
+        (copy / name).write_bytes((tmp_path / name).read_bytes())
+    store._connection.execute("ROLLBACK")
+    store.close()
+    report = LabelStore.salvage(copy / "labels.sqlite", tmp_path / "salvaged.sqlite")
+    with LabelStore(tmp_path / "salvaged.sqlite") as salvaged:
+        assert {a.iteration for a in salvaged.answers()} == {1, 2}
+    assert report.answers == 8 and (copy / "labels.sqlite-journal").exists()
+    # Without its journal the copy does hold rows of the uncommitted write: the journal was needed.
+    (copy / "labels.sqlite-journal").unlink()
+    assert LabelStore.salvage(copy / "labels.sqlite", tmp_path / "unsafe.sqlite").answers > 8
 
 
 # ----------------------------------------------------------------------------------------------------- SIGKILL
@@ -240,6 +340,7 @@ def test_sigkill_mid_write_loses_no_acknowledged_label_and_reports_the_torn_writ
     rng = np.random.default_rng(0)
     acknowledged: list[int] = []
     last_acknowledged: dict[int, int] = {}  # writer pid -> the last iteration it acknowledged
+    torn: list[tuple[int, tuple[tuple[int, int], ...]]] = []  # (pid, queries) of the kills that landed mid-write
     for _ in range(25):
         read_fd, write_fd = os.pipe()
         start = acknowledged[-1] + 1 if acknowledged else 1
@@ -262,6 +363,12 @@ def test_sigkill_mid_write_loses_no_acknowledged_label_and_reports_the_torn_writ
         os.close(read_fd)
         acknowledged += [int(line) for line in buffer.decode().split()]
         last_acknowledged[pid] = acknowledged[-1]
+        with LabelStore(path, verify=False) as store:
+            # The next writer starts with the batch this one was killed in: the notes of earlier kills are gone.
+            notes = store.interrupted_writes()
+        assert [write.pid for write in notes] in ([], [pid])
+        torn += [(write.pid, write.query_keys) for write in notes]
+    caplog.clear()
     with caplog.at_level(logging.WARNING), LabelStore(path) as store:
         answers = list(store.answers("killed"))
         keys = [(answer.iteration, answer.segment_index) for answer in answers]
@@ -275,14 +382,63 @@ def test_sigkill_mid_write_loses_no_acknowledged_label_and_reports_the_torn_writ
         for label in labels[:: max(1, len(labels) // 50)]:
             expected = big_query(label.iteration, label.segment_index)
             np.testing.assert_array_equal(label.observation, expected.observations[label.step])
-        # Kills that landed inside a batch are reported, with the queries that were not stored.
         interrupted = store.interrupted_writes()
-    assert interrupted, "no kill landed mid-write: the test did not test what it should"
-    for write in interrupted:
+    assert torn, "no kill landed mid-write: the test did not test what it should"
+    for torn_pid, query_keys in torn:
         # The batch a writer was killed in is the one after the last it acknowledged.
-        assert write.run_id == "killed" and write.pid in last_acknowledged
-        assert write.query_keys == tuple((last_acknowledged[write.pid] + 1, segment) for segment in range(3))
-    assert any("interrupted before committing" in record.getMessage() for record in caplog.records)
+        assert query_keys == tuple((last_acknowledged[torn_pid] + 1, segment) for segment in range(3))
+    # Only the last kill's note can be left: every earlier torn batch was stored by the writer after it.
+    last_pid = list(last_acknowledged)[-1]
+    assert [(write.pid, write.query_keys) for write in interrupted] == [t for t in torn if t[0] == last_pid]
+    assert len(store_notes(path)) == len(interrupted)
+
+
+def store_notes(path) -> list[tuple]:
+    """The rows of the store's pending_writes table, read with sqlite3."""
+    connection = sqlite3.connect(path)
+    try:
+        return connection.execute("SELECT * FROM pending_writes").fetchall()
+    finally:
+        connection.close()
+
+
+def _note_of_a_dead_writer(path, run_id: str, keys: list[list[int]]) -> None:
+    """The note a writer killed mid-batch leaves: our pid, with another start time (a process since gone)."""
+    connection = sqlite3.connect(path)
+    connection.execute(
+        "INSERT INTO pending_writes (run_id, pid, pid_start, started_at, query_keys) VALUES (?, ?, 'gone', ?, ?)",
+        (run_id, os.getpid(), time.time(), json.dumps(keys)),
+    )
+    connection.commit()
+    connection.close()
+
+
+def test_interrupted_write_notes_warn_once_clear_when_stored_and_can_be_discarded(tmp_path, caplog):
+    path = tmp_path / "labels.sqlite"
+    LabelStore(path, run_id="r").close()
+    _note_of_a_dead_writer(path, "r", [[1, 0], [1, 1]])
+    _note_of_a_dead_writer(path, "r", [[2, 0]])
+    with caplog.at_level(logging.WARNING):
+        for _ in range(3):
+            LabelStore(path, run_id="r").close()
+    warnings = [record.getMessage() for record in caplog.records if "interrupted" in record.getMessage()]
+    assert len(warnings) == 1 and "2 label write(s)" in warnings[0] and "3 queries" in warnings[0]
+    with LabelStore(path, run_id="r") as store:
+        assert [write.query_keys for write in store.interrupted_writes()] == [((1, 0), (1, 1)), ((2, 0),)]
+        store.record([make_query(1, 0)], [Correction()], "x")  # half of the first note's queries: it stays
+        assert len(store.interrupted_writes()) == 2
+        store.record([make_query(1, 1)], [Correction({0: 1})], "x")  # the rest: the note is deleted
+        assert [write.query_keys for write in store.interrupted_writes()] == [((2, 0),)]
+        assert len(store_notes(path)) == 1
+        assert store.discard_interrupted_writes() == 1
+        assert store.interrupted_writes() == [] and store_notes(path) == []
+        assert store.n_answers() == 2  # discarding touches no answer
+    caplog.clear()
+    _note_of_a_dead_writer(path, "r", [[3, 0]])
+    with caplog.at_level(logging.WARNING), LabelStore(path, run_id="r") as store:
+        (note,) = store.interrupted_writes()
+        assert store.discard_interrupted_writes([note]) == 1 and store.discard_interrupted_writes([note]) == 0
+    assert sum("1 label write(s)" in record.getMessage() for record in caplog.records) == 1  # a new note is new news
 
 
 # ---------------------------------------------------------------------------------------------------- replaying

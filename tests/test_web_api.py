@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import logging
 import os
 import pathlib
 import pickle
@@ -17,10 +19,12 @@ import cv2
 import httpx
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from sb3_icopro.labelers import Correction, LabelStore, Query, RecordedLabeler
 from sb3_icopro.web import LabelingInterrupted, WebLabeler
-from sb3_icopro.web.app import TOKEN_HEADER, cookie_name, create_app
+from sb3_icopro.web.app import TOKEN_HEADER, create_app
 from sb3_icopro.web.batch import PendingBatch
 from sb3_icopro.web.server import BackgroundServer
 from sb3_icopro.web.state import LabelingState, LabelStoreWorker
@@ -89,29 +93,31 @@ def answer(segment_index: int, kind: str = "all_good", actions: dict[str, Any] |
 # ------------------------------------------------------------------------------------------------------ tokens
 @pytest.mark.parametrize(
     ("method", "path"),
-    [("GET", "/"), ("GET", "/api/state"), ("GET", "/static/app.js"), ("GET", "/api/answers"), ("POST", "/api/answers")],
+    [("GET", "/api/state"), ("GET", "/api/answers"), ("POST", "/api/answers"), ("GET", "/api/frames/x/0/0.png")],
 )
-def test_requests_without_the_token_are_refused(served: Served, method: str, path: str) -> None:
+def test_api_requests_without_the_token_header_are_refused(served: Served, method: str, path: str) -> None:
     with httpx.Client(base_url=served.url) as anonymous:
         assert anonymous.request(method, path).status_code == 401
         assert anonymous.request(method, path, headers={TOKEN_HEADER: "wrong"}).status_code == 403
-        anonymous.cookies.set(cookie_name(served.token), "wrong")
-        assert anonymous.request(method, path).status_code == 403
+        assert anonymous.request(method, path, params={"token": served.token}).status_code == 401  # not from the URL
+        anonymous.cookies.set("icopro_label", served.token)
+        assert anonymous.request(method, path).status_code == 401  # nor from a cookie
     assert served.stored() == {}
 
 
-def test_the_token_in_the_page_url_sets_a_cookie_for_api_calls(served: Served) -> None:
+def test_the_page_is_served_without_the_token_and_sets_no_cookie(served: Served) -> None:
     with httpx.Client(base_url=served.url) as browser:
-        assert browser.get("/api/state", params={"token": served.token}).status_code == 401  # only the page load
-        assert browser.get("/", params={"token": "wrong"}).status_code == 403
         page = browser.get("/", params={"token": served.token})
         assert page.status_code == 200 and "ICoPro labeling" in page.text
-        assert "httponly" in page.headers["set-cookie"].lower() and "samesite=strict" in page.headers["set-cookie"].lower()
+        assert served.token not in page.text and "set-cookie" not in page.headers
         assert "script-src 'self'" in page.headers["content-security-policy"]
-        state = browser.get("/api/state")
-        assert state.status_code == 200 and state.json()["batch"]["n_left"] == 2
-        assert browser.get("/static/app.js").headers["content-type"].startswith("text/javascript")
+        assert browser.get("/").status_code == 200  # reloaded once the token is out of the address bar
+        script = browser.get("/static/app.js")
+        assert script.headers["content-type"].startswith("text/javascript") and "sessionStorage" in script.text
         assert browser.get("/static/../app.py").status_code == 404
+        state = browser.get("/api/state", headers={TOKEN_HEADER: served.token})
+        assert state.status_code == 200 and state.json()["batch"]["n_left"] == 2
+        assert "set-cookie" not in state.headers and not browser.cookies
 
 
 # ------------------------------------------------------------------------------------------------ queue, frames
@@ -134,23 +140,27 @@ def test_state_and_frames(served: Served) -> None:
 # ------------------------------------------------------------------------------------------------------ answers
 def test_valid_answers_are_stored_before_they_are_accepted(served: Served) -> None:
     response = served.post(answer(0))
-    assert response.status_code == 200 and response.json() == {
+    reply = response.json()
+    assert response.status_code == 200
+    assert {key: reply[key] for key in ("status", "iteration", "segment_index", "n_labels")} == {
         "status": "stored",
         "iteration": 1,
         "segment_index": 0,
         "n_labels": LENGTH,
     }
+    # The reply carries the state with this answer in it, so the page's header never lags behind it.
+    assert (reply["state"]["labels_given"], reply["state"]["batch"]["n_left"]) == (LENGTH, 1)
     assert served.stored() == {0: Correction()}  # on disk by the time the reply came
-    response = served.post(answer(4, "corrected", {"1": 2, "3": 0}))
+    response = served.post(answer(4, "corrected", {"1": 0, "3": 1}))
     assert response.status_code == 200 and response.json()["n_labels"] == 2
-    assert served.stored() == {0: Correction(), 4: Correction({1: 2, 3: 0})}
+    assert served.stored() == {0: Correction(), 4: Correction({1: 0, 3: 1})}
     state = served.client.get("/api/state").json()
     assert (state["labels_given"], state["budget_left"], state["batch"]["n_left"]) == (LENGTH + 2, 100 - LENGTH - 2, 0)
-    assert state["batch"]["queries"][1]["answer"] == {"answer": "corrected", "actions": {"1": 2, "3": 0}}
+    assert state["batch"]["queries"][1]["answer"] == {"answer": "corrected", "actions": {"1": 0, "3": 1}}
     with LabelStore(served.store_path, run_id=RUN_ID) as store:  # the labels hold the queried observations
         labels = list(store.labels(RUN_ID))
     np.testing.assert_array_equal(labels[-1].observation, served.queries[1].observations[3])  # type: ignore[index]
-    assert [label.action for label in labels[-2:]] == [2, 0]
+    assert [label.action for label in labels[-2:]] == [0, 1]
     history = served.client.get("/api/answers").json()["answers"]
     assert [(a["segment_index"], a["answer"], a["n_labels"]) for a in history] == [(4, "corrected", 2), (0, "all_good", 5)]
 
@@ -171,6 +181,9 @@ def test_valid_answers_are_stored_before_they_are_accepted(served: Served) -> No
         (answer(7), 404, "No pending query"),
         ({**answer(4), "iteration": 2}, 404, "No pending query"),
         ({**answer(4), "segment_index": "4"}, 422, "must be an integer"),
+        ({**answer(4), "iteration": 2**63}, 422, "'iteration' must be an integer from 0 to 9223372036854775807"),
+        ({**answer(4), "segment_index": -(2**70)}, 422, "'segment_index' must be an integer from 0"),
+        ({**answer(4), "iteration": 10**200}, 422, "characters)"),
         ({**answer(4), "extra": 1}, 422, "Unknown fields"),
         ({**answer(4), "actions": [[1, 2]]}, 422, "must be an object"),
         ([answer(4)], 422, "must be a JSON object"),
@@ -182,6 +195,93 @@ def test_invalid_answers_get_clear_errors_and_store_nothing(served: Served, body
     assert message in response.json()["detail"]
     assert served.stored() == {}
     assert served.client.get("/api/state").json()["batch"]["n_left"] == 2
+
+
+def test_a_correction_to_the_agents_own_action_is_refused(served: Served) -> None:
+    actions = served.queries[1].actions.tolist()
+    own = {"1": actions[1], "3": (actions[3] + 1) % N_ACTIONS}  # step 1 "corrected" to what the agent did
+    response = served.post(answer(4, "corrected", own))
+    assert response.status_code == 422, response.text
+    detail = response.json()["detail"]
+    assert "must differ from the agent's action" in detail and f"step 1: {['NOOP', 'LEFT', 'RIGHT'][actions[1]]}" in detail
+    assert "step 3" not in detail
+    assert served.stored() == {}
+    assert served.post(answer(4, "corrected", {"3": own["3"]})).status_code == 200  # the real correction alone is fine
+    assert served.stored() == {4: Correction({3: own["3"]})}
+
+
+@contextlib.contextmanager
+def server_errors() -> Iterator[list[logging.LogRecord]]:
+    """The records uvicorn logs for a request the app failed on ("Exception in ASGI application", a traceback)."""
+    records: list[logging.LogRecord] = []
+    handler = logging.Handler(logging.ERROR)
+    handler.emit = records.append  # type: ignore[method-assign]
+    logger = logging.getLogger("uvicorn.error")
+    logger.addHandler(handler)
+    try:
+        yield records
+    finally:
+        logger.removeHandler(handler)
+
+
+@pytest.mark.parametrize(
+    "content",
+    [
+        b"[" * 20_000 + b"]" * 20_000,
+        b'{"iteration": 1, "segment_index": 4, "answer": "corrected", "actions": {"1": '
+        + b"[" * 20_000
+        + b"]" * 20_000
+        + b"}}",
+        b"{" + b'"a": {' * 6_000 + b"}" * 6_001,
+    ],
+)
+def test_deeply_nested_bodies_are_refused_without_a_traceback(served: Served, content: bytes) -> None:
+    assert len(content) >= 40_000
+    with server_errors() as errors:
+        response = served.client.post("/api/answers", content=content, headers={"Content-Type": "application/json"})
+    assert response.status_code == 400, response.text
+    assert "nested too deeply" in response.json()["detail"]
+    assert errors == [] and served.stored() == {}
+
+
+_SCALARS = st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=12)
+_JSON = st.recursive(
+    _SCALARS,
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=4),
+    max_leaves=16,
+)
+_NUMBERS = (
+    st.sampled_from([0, 1, 4, -1, 2**63 - 1, 2**63, -(2**63) - 1, 10**30])
+    | st.integers()
+    | st.floats(allow_nan=True, allow_infinity=True)
+    | _JSON
+)
+_ANSWERS = st.fixed_dictionaries(
+    {
+        "iteration": _NUMBERS,
+        "segment_index": _NUMBERS,
+        "answer": st.sampled_from(["all_good", "corrected", "skipped"]) | _JSON,
+    },
+    optional={
+        "actions": st.dictionaries(st.integers(-3, 10**12).map(str) | st.text(max_size=6), _NUMBERS, max_size=4) | _JSON,
+        "batch_id": st.text(max_size=40) | _JSON,
+        "extra": _JSON,
+    },
+)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(body=_ANSWERS | _JSON | st.binary(max_size=64).map(lambda raw: {"raw": raw}))
+def test_arbitrary_json_and_numbers_never_get_a_5xx_nor_store_anything(served: Served, body: Any) -> None:
+    # The batch stops taking answers, so even a valid answer stores nothing (409): every body must be refused.
+    served.state.wait_for_answers(timeout=0)
+    content = body["raw"] if isinstance(body, dict) and set(body) == {"raw"} else json.dumps(body).encode()
+    with server_errors() as errors:
+        response = served.client.post("/api/answers", content=content, headers={"Content-Type": "application/json"})
+    assert 400 <= response.status_code < 500, (response.status_code, response.text)
+    assert isinstance(response.json()["detail"], str)
+    assert errors == []
+    assert served.stored() == {}
 
 
 @pytest.mark.parametrize(
@@ -213,12 +313,12 @@ def test_an_oversized_body_without_content_length_is_refused_as_it_arrives(serve
 
 
 def test_resubmitting_the_same_answer_is_idempotent_and_a_different_one_conflicts(served: Served) -> None:
-    body = answer(4, "corrected", {"2": 1})
+    body = answer(4, "corrected", {"2": 0})
     assert served.post(body).json()["status"] == "stored"
     assert served.post(body).json()["status"] == "already_stored"
     conflict = served.post(answer(4))
     assert conflict.status_code == 409 and "already answered" in conflict.json()["detail"]
-    assert served.stored() == {4: Correction({2: 1})}
+    assert served.stored() == {4: Correction({2: 0})}
     with LabelStore(served.store_path, run_id=RUN_ID) as store:
         assert store.n_answers(RUN_ID) == 1 and len(store) == 1
 
@@ -231,8 +331,10 @@ def test_concurrent_answers_to_one_query_store_exactly_one(served: Served, same_
     lock = threading.Lock()
 
     def tab(index: int) -> None:
-        # Different answers are all distinct: (step, action) = (index % 5, index % 3).
-        body = answer(0, "corrected", {"1": 2} if same_answer else {str(index % LENGTH): index % N_ACTIONS})
+        # Different answers are all distinct corrections: step index % 5, one of the two actions the agent did not take.
+        step = index % LENGTH
+        other = (int(served.queries[0].actions[step]) + 1 + index // LENGTH) % N_ACTIONS
+        body = answer(0, "corrected", {"1": 2} if same_answer else {str(step): other})
         with httpx.Client(base_url=served.url, headers={TOKEN_HEADER: served.token}, timeout=10) as client:
             barrier.wait()
             response = served.post(body, client)
@@ -297,9 +399,9 @@ def test_web_labeler_returns_the_answers_and_skips_what_times_out(tmp_path: path
             _wait_for_batch(client, 3)
             assert (web.pending_dir / "batch.json").is_file()
             assert client.post("/api/answers", json={**answer(1), "answer": "all_good"}).status_code == 200
-            assert client.post("/api/answers", json=answer(6, "corrected", {"4": 2})).status_code == 200
+            assert client.post("/api/answers", json=answer(6, "corrected", {"4": 0})).status_code == 200
             thread.join(timeout=10)
-            assert out["answers"] == [Correction(), Correction(skipped=True), Correction({4: 2})]
+            assert out["answers"] == [Correction(), Correction(skipped=True), Correction({4: 0})]
             assert web.n_timed_out == 1
             late = client.post("/api/answers", json=answer(2))
             assert late.status_code == 409 and "skipped" in late.json()["detail"]
@@ -391,7 +493,7 @@ def test_label_server_serves_the_pending_batch_of_a_run_dir(tmp_path: pathlib.Pa
             decoded = cv2.imdecode(np.frombuffer(frame.content, np.uint8), cv2.IMREAD_COLOR)[..., ::-1]
             np.testing.assert_array_equal(decoded, queries[1].frames[4])  # type: ignore[index]
             assert client.post("/api/answers", json=answer(3, "corrected", {"0": 1})).status_code == 200
-            assert client.post("/api/answers", json=answer(0, "corrected", {"0": 1})).status_code == 409
+            assert client.post("/api/answers", json=answer(0, "corrected", {"0": 2})).status_code == 409
     finally:
         server.stop()
         worker.close()
@@ -455,3 +557,58 @@ def test_web_labeler_errors_tell_what_to_change(tmp_path: pathlib.Path) -> None:
             WebLabeler(run_dir=tmp_path, label_store=store, run_id="b", port=0)
     with pytest.raises(LabelingInterrupted):
         web.label([query])
+
+
+# ---------------------------------------------------------------------------------------------- action names
+def test_action_names_given_to_the_labeler_or_the_server_are_shown(tmp_path: pathlib.Path) -> None:
+    from sb3_icopro import label_server
+
+    nameless = [Query(**{**make_query(0).__dict__, "action_names": None})]
+    names = ["stay", "up", "down"]
+    with WebLabeler(run_dir=tmp_path / "web", run_id="n", port=0, action_names=names, print_url=False) as web:
+        thread, _ = _label_in_thread(web, nameless)  # the names tell the number of actions
+        with _client(web) as client:
+            assert _wait_for_batch(client, 1)["action_names"] == names
+        web.close()
+        thread.join(timeout=10)
+    with pytest.raises(ValueError, match="one name per action"):
+        WebLabeler(run_dir=tmp_path / "x", port=0, n_actions=2, action_names=names, print_url=False)
+    with pytest.raises(ValueError, match="non-empty strings"):
+        WebLabeler(run_dir=tmp_path / "x", port=0, action_names="stay up down", print_url=False)  # type: ignore[arg-type]
+
+    args = label_server.parse_args([str(tmp_path / "web"), "--action-names", "hold, climb ,dive"])
+    assert args.action_names == ["hold", "climb", "dive"]
+    with pytest.raises(SystemExit):
+        label_server.parse_args([str(tmp_path / "web"), "--action-names", "hold,,dive"])
+    worker = LabelStoreWorker(tmp_path / "web" / "labels.sqlite", "n")
+    try:
+        state = LabelingState(worker, pending_dir=tmp_path / "web" / "pending", action_names=args.action_names)
+        snapshot = state.snapshot()["batch"]
+        assert snapshot["action_names"] == ["hold", "climb", "dive"]
+    finally:
+        worker.close()
+
+
+def test_cartpole_actions_get_names_for_the_page_and_keep_their_log_keys() -> None:
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from sb3_icopro.common.recorder import action_names_of, display_action_names
+    from sb3_icopro.envs.cartpole import make_cartpole_zero_proxy
+
+    env = DummyVecEnv([make_cartpole_zero_proxy])
+    assert display_action_names(env) == ["push left", "push right"]
+    assert action_names_of(env) is None  # diagnostics keep their greedy_action_<i> keys
+    env.close()
+
+
+def test_the_state_says_when_training_has_finished(tmp_path: pathlib.Path) -> None:
+    with WebLabeler(run_dir=tmp_path, run_id="f", port=0, poll_interval=0.05, print_url=False) as web, _client(web) as client:
+        assert client.get("/api/state").json()["run_finished"] is False
+        web.training_ended()
+        assert client.get("/api/state").json()["run_finished"] is True
+        thread, out = _label_in_thread(web, [make_query(5)])  # training again: a new batch
+        _wait_for_batch(client, 1)
+        assert client.get("/api/state").json()["run_finished"] is False
+        assert client.post("/api/answers", json=answer(5)).status_code == 200
+        thread.join(timeout=10)
+    assert out["answers"] == [Correction()]

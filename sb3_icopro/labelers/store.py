@@ -30,11 +30,14 @@ import uuid
 import zlib
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from sb3_icopro.labelers.base import Correction, Observation, Query
+
+if TYPE_CHECKING:
+    from sb3_icopro.labelers.salvage import SalvageReport
 
 logger = logging.getLogger(__name__)
 
@@ -91,6 +94,9 @@ CREATE VIEW label_rows AS
            labels.step, labels.agent_action, labels.action, labels.all_good, answers.labeler_name, answers.created_at
     FROM labels JOIN answers ON labels.answer_id = answers.id;
 """
+
+
+_ANSWER_EXISTS = "SELECT 1 FROM answers WHERE run_id=? AND iteration=? AND segment_index=?"
 
 
 class LabelStoreError(RuntimeError):
@@ -156,13 +162,23 @@ class StoredLabel:
 class InterruptedWrite:
     """A :meth:`LabelStore.record` call whose writer died before committing: none of its answers was stored.
 
+    :param run_id: the run it was writing for
+    :param pid: the process that died
+    :param started_at: when the write began (Unix time)
     :param query_keys: the (iteration, segment_index) of the queries it was writing
+    :param note_id: the note's id in ``pending_writes`` (see :meth:`LabelStore.discard_interrupted_writes`)
     """
 
     run_id: str
     pid: int
     started_at: float
     query_keys: tuple[tuple[int, int], ...]
+    note_id: int
+
+
+# (file, note id, start) of the interrupted writes this process has warned of: each is reported once, however often
+# the file is opened.
+_WARNED: set[tuple[str, int, float]] = set()
 
 
 def _start_time(pid: int) -> str | None:
@@ -202,6 +218,33 @@ def _encode_observation(observation: np.ndarray) -> tuple[str, str, bytes]:
     return array.dtype.str, json.dumps(list(array.shape)), data
 
 
+def decode_answer(values: Sequence[Any]) -> StoredAnswer:
+    """The answer held by the columns ``run_id`` ... ``created_at`` of an ``answers`` row.
+
+    :raises ValueError: when the columns do not decode (bad JSON, a length that is not a whole number of actions)
+    """
+    run_id, iteration, segment_index, env_index, agent_actions, status, corrections, name, created = values
+    actions = {int(step): int(action) for step, action in json.loads(corrections).items()}
+    return StoredAnswer(
+        run_id=run_id,
+        iteration=iteration,
+        segment_index=segment_index,
+        env_index=env_index,
+        agent_actions=np.frombuffer(agent_actions, dtype="<i8").astype(np.int64),
+        correction=Correction(skipped=True) if status == "skipped" else Correction(actions),
+        labeler_name=name,
+        created_at=created,
+    )
+
+
+def decode_array(dtype: str, shape: str, data: bytes) -> np.ndarray:
+    """An observation from its stored dtype, JSON shape and raw bytes.
+
+    :raises TypeError, ValueError: when they do not fit together
+    """
+    return np.frombuffer(data, dtype=np.dtype(dtype)).reshape(json.loads(shape)).copy()
+
+
 class LabelStore:
     """Answers of labelers, in one SQLite file, appended durably.
 
@@ -219,14 +262,7 @@ class LabelStore:
             self._create(self.path)
         self._lock = threading.RLock()
         self._connection = self._open(verify)
-        interrupted = self.interrupted_writes()
-        if interrupted:
-            logger.warning(
-                "%s: %d label write(s) were interrupted before committing and hold nothing (queries %s)",
-                self.path,
-                len(interrupted),
-                [list(write.query_keys) for write in interrupted],
-            )
+        self._warn_of_interrupted_writes()
 
     # ------------------------------------------------------------------------------------------- opening, checks
     @staticmethod
@@ -361,6 +397,7 @@ class LabelStore:
                 for query, correction in zip(queries, corrections, strict=True):
                     self._insert_answer(query, correction, labeler_name, now)
                 connection.execute("DELETE FROM pending_writes WHERE id=?", (pending,))
+                self._clear_resolved_notes()
                 connection.execute("COMMIT")
             except BaseException:
                 if connection.in_transaction:  # a failed COMMIT may have rolled back already
@@ -444,20 +481,9 @@ class LabelStore:
 
     def _answer_from_row(self, row: Sequence[Any]) -> StoredAnswer:
         *values, checksum, answer_id = row
-        run_id, iteration, segment_index, env_index, agent_actions, status, corrections, name, created = values
         if _checksum(*values) != checksum:
-            raise self._corrupt(f"answer {answer_id} (iteration {iteration}, segment {segment_index}) fails its checksum")
-        actions = {int(step): int(action) for step, action in json.loads(corrections).items()}
-        return StoredAnswer(
-            run_id=run_id,
-            iteration=iteration,
-            segment_index=segment_index,
-            env_index=env_index,
-            agent_actions=np.frombuffer(agent_actions, dtype="<i8").astype(np.int64),
-            correction=Correction(skipped=True) if status == "skipped" else Correction(actions),
-            labeler_name=name,
-            created_at=created,
-        )
+            raise self._corrupt(f"answer {answer_id} (iteration {values[1]}, segment {values[2]}) fails its checksum")
+        return decode_answer(values)
 
     def answer(self, run_id: str, iteration: int, segment_index: int) -> StoredAnswer | None:
         """The stored answer to the query (``iteration``, ``segment_index``) of run ``run_id``, or ``None``."""
@@ -506,7 +532,7 @@ class LabelStore:
                 raise self._corrupt(f"the observation of label {label_id} fails its checksum")
             _, key, dtype, shape, data = values
             try:
-                observations[key] = np.frombuffer(data, dtype=np.dtype(dtype)).reshape(json.loads(shape)).copy()
+                observations[key] = decode_array(dtype, shape, data)
             except (TypeError, ValueError) as error:
                 raise self._corrupt(f"the observation of label {label_id} cannot be decoded ({error})") from error
         return StoredLabel(
@@ -523,91 +549,87 @@ class LabelStore:
             created_at=answer.created_at,
         )
 
-    def interrupted_writes(self) -> list[InterruptedWrite]:
-        """Writes begun by a process that died before committing them (their answers are not in the store)."""
-        rows = self._rows("SELECT run_id, pid, pid_start, started_at, query_keys FROM pending_writes ORDER BY id")
+    # ------------------------------------------------------------------------------------- interrupted writes
+    def _notes(self) -> list[InterruptedWrite]:
+        """The notes of writers that died before committing (a write in progress elsewhere is not one)."""
+        rows = self._rows("SELECT id, run_id, pid, pid_start, started_at, query_keys FROM pending_writes ORDER BY id")
         return [
-            InterruptedWrite(run_id, pid, started_at, tuple((int(i), int(s)) for i, s in json.loads(keys)))
-            for run_id, pid, pid_start, started_at, keys in rows
+            InterruptedWrite(run_id, pid, started_at, tuple((int(i), int(s)) for i, s in json.loads(keys)), note_id)
+            for note_id, run_id, pid, pid_start, started_at, keys in rows
             if not _writer_alive(pid, pid_start)
         ]
 
+    def _is_resolved(self, write: InterruptedWrite) -> bool:
+        """Every query of the write has been stored since (a resumed run asked it again)."""
+        return all(self._row(_ANSWER_EXISTS, (write.run_id, *key)) is not None for key in write.query_keys)
+
+    def interrupted_writes(self) -> list[InterruptedWrite]:
+        """Writes begun by a process that died before committing them, whose queries are still not all stored.
+
+        A note is cleared by the :meth:`record` that stores the last of its queries, or by
+        :meth:`discard_interrupted_writes`.
+        """
+        return [write for write in self._notes() if not self._is_resolved(write)]
+
+    def discard_interrupted_writes(self, writes: Sequence[InterruptedWrite] | None = None) -> int:
+        """Delete the notes of interrupted writes (all of them, or ``writes``); the answers stored are untouched.
+
+        :param writes: the notes to discard, as :meth:`interrupted_writes` lists them; ``None`` for all
+        :return: how many notes were deleted
+        """
+        dead = {write.note_id for write in self._notes()}
+        wanted = dead if writes is None else {write.note_id for write in writes} & dead
+        with self._lock:
+            try:
+                deleted = sum(
+                    self._connection.execute("DELETE FROM pending_writes WHERE id=?", (note_id,)).rowcount
+                    for note_id in sorted(wanted)
+                )
+            except sqlite3.DatabaseError as error:
+                raise self._corrupt(f"could not write ({error})") from error
+        return deleted
+
+    def _clear_resolved_notes(self) -> None:
+        """Inside :meth:`record`'s transaction: delete the notes whose queries are now all stored."""
+        for write in self._notes():
+            if self._is_resolved(write):
+                self._connection.execute("DELETE FROM pending_writes WHERE id=?", (write.note_id,))
+
+    def _warn_of_interrupted_writes(self) -> None:
+        """One warning, with a count, for the interrupted writes this process has not warned of yet."""
+        interrupted = self.interrupted_writes()
+        where = str(self.path.resolve())
+        seen = {(where, write.note_id, write.started_at): write for write in interrupted}  # note ids are reused
+        new = [key for key in seen if key not in _WARNED]
+        _WARNED.update(seen)
+        if new:
+            queries = sorted({(write.run_id, *key) for write in interrupted for key in write.query_keys})
+            logger.warning(
+                "%s: %d label write(s) were interrupted before committing; their %d queries hold no answer (first: %s). "
+                "A resumed run that stores them clears the notes; LabelStore.interrupted_writes() lists them, "
+                "discard_interrupted_writes() deletes them",
+                self.path,
+                len(interrupted),
+                len(queries),
+                queries[:3],
+            )
+
     # -------------------------------------------------------------------------------------------------- salvage
     @classmethod
-    def salvage(cls, source: str | pathlib.Path, destination: str | pathlib.Path) -> dict[str, int]:
-        """Copy every answer of a damaged store that reads back intact (with all its labels) into a new store.
+    def salvage(cls, source: str | pathlib.Path, destination: str | pathlib.Path) -> SalvageReport:
+        """Copy every answer of a damaged or truncated store that is intact (with all its labels) into a new store.
 
-        ``source`` is only read. Run ids, labeler names and observations are kept; times become the salvage's.
+        The file is read page by page (:mod:`sb3_icopro.labelers.salvage`), so a file cut at any byte gives back
+        every answer whose rows lie in its whole pages. ``source`` is only read. Run ids, labeler names and
+        observations are kept; times become the salvage's.
 
-        :return: counts: ``answers`` copied, ``dropped`` answers that could not be read intact
+        :return: what was copied, what was dropped (a count, and the queries to ask again)
+        :raises FileExistsError: when ``destination`` exists
+        :raises LabelStoreCorruptError: when ``source`` is not an SQLite file at all
         """
-        source, destination = pathlib.Path(source), pathlib.Path(destination)
-        if destination.exists():
-            raise FileExistsError(f"{destination} exists: salvage writes a new store")
-        # A reader that skips the checks of __init__: the point is to read what it can of a damaged file.
-        reader = cls.__new__(cls)
-        reader.path, reader.run_id, reader._lock = source, "", threading.RLock()
-        reader._connection = sqlite3.connect(f"file:{source}?mode=ro", uri=True, isolation_level=None)
-        copied, dropped = 0, 0
-        writers: dict[str, LabelStore] = {}
-        try:
-            for answer_id, run_id in reader._rows("SELECT id, run_id FROM answers ORDER BY id"):
-                try:
-                    query, correction, name = reader._as_query(answer_id)
-                except (LabelStoreError, ValueError, KeyError):
-                    dropped += 1
-                    continue
-                if run_id not in writers:
-                    writers[run_id] = cls(destination, run_id=run_id, verify=False)
-                writers[run_id].record([query], [correction], labeler_name=name)
-                copied += 1
-        finally:
-            reader._connection.close()
-            for writer in writers.values():
-                writer.close()
-        return {"answers": copied, "dropped": dropped}
+        from sb3_icopro.labelers.salvage import salvage_store
 
-    def _as_query(self, answer_id: int) -> tuple[Query, Correction, str]:
-        """Rebuild the query an answer replied to, with the observations of its labeled states (others zero)."""
-        row = self._row(f"SELECT {self._ANSWER_COLUMNS} FROM answers WHERE id=?", (answer_id,))
-        if row is None:
-            raise self._corrupt(f"answer {answer_id} is gone")
-        answer = self._answer_from_row(row)
-        label_ids = self._rows("SELECT id FROM labels WHERE answer_id=? ORDER BY step", (answer_id,))
-        labels = [self._label(label_id) for (label_id,) in label_ids]
-        expected = (
-            0
-            if answer.correction.skipped
-            else len(answer.agent_actions)
-            if answer.correction.all_good
-            else len(answer.correction.actions)
-        )
-        if len(labels) != expected:
-            raise self._corrupt(f"answer {answer_id} has {len(labels)} labels, expected {expected}")
-        length = len(answer.agent_actions)
-        observations: Observation = np.zeros((length, 0))
-        if labels:
-            first = labels[0].observation
-            if isinstance(first, dict):
-                observations = {key: np.zeros((length, *value.shape), value.dtype) for key, value in first.items()}
-                for label in labels:
-                    for key, value in label.observation.items():  # type: ignore[union-attr]
-                        observations[key][label.step] = value
-            else:
-                observations = np.zeros((length, *first.shape), first.dtype)
-                for label in labels:
-                    observations[label.step] = label.observation
-        query = Query(
-            observations=observations,
-            actions=answer.agent_actions,
-            rewards=np.zeros(length),
-            infos=[{}] * length,
-            iteration=answer.iteration,
-            segment_index=answer.segment_index,
-            buffer_positions=np.full(length, -1),
-            env_index=answer.env_index,
-        )
-        return query, answer.correction, answer.labeler_name
+        return salvage_store(source, destination)
 
 
 def load_labels(store: LabelStore, model: Any, run_id: str | None = None) -> int:

@@ -1,14 +1,16 @@
 """The labeling page's web app (FastAPI): the page, its frames, and the answers it sends.
 
-Security: every request carries the run's token, a query parameter only on the page load (``/?token=...``), which
-then sets an HttpOnly, SameSite=Strict cookie; API calls send the cookie or an ``X-Label-Token`` header. No token
-gives 401, a wrong one 403. Request bodies over ``max_body_bytes`` are refused (413) before they are read whole.
+Security: every API request (``/api/...``) carries the run's token in an ``X-Label-Token`` header; no token gives
+401, a wrong one 403. The page itself (``/`` and ``/static/...``: the same files for every run, no data) is served
+without one. The printed URL brings the token once, as ``/?token=...``: the page keeps it in the tab's
+``sessionStorage`` (which belongs to this origin, port included), removes it from the address bar, and sends it as
+the header, frames included. No cookie is set: cookies are shared by every port of a host, so another server on
+127.0.0.1 would receive one. Request bodies over ``max_body_bytes`` are refused (413) before they are read whole.
 Bodies are parsed as JSON and checked field by field; nothing from the client is evaluated or unpickled.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import re
 import secrets
@@ -27,11 +29,12 @@ from sb3_icopro.web.state import LabelingState, SubmitError, answer_kind, labels
 
 TOKEN_HEADER = "X-Label-Token"
 MAX_BODY_BYTES = 64 * 1024
+MAX_INDEX = 2**63 - 1  # SQLite's largest integer: iterations and segment indices are stored as such
 _STATIC = {"app.js": "text/javascript; charset=utf-8", "style.css": "text/css; charset=utf-8"}
 _ANSWER_KEYS = {"batch_id", "iteration", "segment_index", "answer", "actions"}
 _DECIMAL = re.compile(r"-?(0|[1-9][0-9]{0,8})")
 _SECURITY_HEADERS = {
-    "Content-Security-Policy": "default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self'; "
+    "Content-Security-Policy": "default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self' blob:; "
     "connect-src 'self'; base-uri 'none'; form-action 'none'; frame-ancestors 'none'",
     "X-Content-Type-Options": "nosniff",
     "X-Frame-Options": "DENY",
@@ -42,11 +45,6 @@ _SECURITY_HEADERS = {
 def new_token() -> str:
     """A random per-run token (URL-safe)."""
     return secrets.token_urlsafe(24)
-
-
-def cookie_name(token: str) -> str:
-    """The cookie holding the token; named after it, since cookies are shared by every port of a host."""
-    return "icopro_label_" + hashlib.sha256(token.encode()).hexdigest()[:12]
 
 
 def _static_text(name: str) -> str:
@@ -63,6 +61,8 @@ def parse_answer(body: bytes) -> tuple[str | None, int, int, Correction]:
     """
     try:
         payload = json.loads(body.decode("utf-8"), parse_constant=_refuse_constant)
+    except RecursionError as error:
+        raise SubmitError(400, "The body is nested too deeply to be an answer (an answer nests two levels)") from error
     except (UnicodeDecodeError, ValueError) as error:
         raise SubmitError(400, f"The body is not valid JSON: {error}") from error
     if not isinstance(payload, dict):
@@ -71,8 +71,11 @@ def parse_answer(body: bytes) -> tuple[str | None, int, int, Correction]:
     if unknown:
         raise SubmitError(422, f"Unknown fields {sorted(unknown)}; an answer has {sorted(_ANSWER_KEYS)}")
     for key in ("iteration", "segment_index"):
-        if isinstance(payload.get(key), bool) or not isinstance(payload.get(key), int):
-            raise SubmitError(422, f"'{key}' must be an integer, got {payload.get(key)!r}")
+        value = payload.get(key)
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise SubmitError(422, f"'{key}' must be an integer, got {_shown(value)}")
+        if not 0 <= value <= MAX_INDEX:
+            raise SubmitError(422, f"'{key}' must be an integer from 0 to {MAX_INDEX}, got {_shown(value)}")
     batch_id = payload.get("batch_id")
     if batch_id is not None and not isinstance(batch_id, str):
         raise SubmitError(422, f"'batch_id' must be a string, got {batch_id!r}")
@@ -95,6 +98,12 @@ def parse_answer(body: bytes) -> tuple[str | None, int, int, Correction]:
     return batch_id, payload["iteration"], payload["segment_index"], correction
 
 
+def _shown(value: Any, limit: int = 40) -> str:
+    """``repr(value)``, cut to ``limit`` characters (a client may send a number of 4000 digits)."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit]}… ({len(text)} characters)"
+
+
 def _refuse_constant(name: str) -> Any:
     raise ValueError(f"{name} is not a number")
 
@@ -109,16 +118,16 @@ def create_app(state: LabelingState, token: str, max_body_bytes: int = MAX_BODY_
     if not token:
         raise ValueError("The web app needs a non-empty token")
     app = FastAPI(title="sb3-icopro labeling", docs_url=None, redoc_url=None, openapi_url=None)
-    cookie = cookie_name(token)
 
     @app.middleware("http")
     async def guard(request: Request, call_next: Any) -> Response:
-        from_query = request.url.path == "/" and "token" in request.query_params
-        given = request.query_params.get("token") if from_query else None
-        given = given or request.headers.get(TOKEN_HEADER) or request.cookies.get(cookie)
-        if not given:
-            response: Response = JSONResponse(
-                {"detail": "Open the URL the run printed: it carries the token (…/?token=...)"}, status_code=401
+        given = request.headers.get(TOKEN_HEADER)
+        if not request.url.path.startswith("/api/"):  # the page's files: the same for every run
+            response: Response = await call_next(request)
+        elif not given:
+            response = JSONResponse(
+                {"detail": f"No {TOKEN_HEADER} header: open the URL the run printed, it carries the token (…/?token=...)"},
+                status_code=401,
             )
         elif not secrets.compare_digest(given.encode(), token.encode()):
             response = JSONResponse({"detail": "Wrong token"}, status_code=403)
@@ -126,8 +135,6 @@ def create_app(state: LabelingState, token: str, max_body_bytes: int = MAX_BODY_
             response = JSONResponse({"detail": f"Request body over {max_body_bytes} bytes"}, status_code=413)
         else:
             response = await call_next(request)
-            if from_query:
-                response.set_cookie(cookie, token, httponly=True, samesite="strict", path="/")
         for name, value in _SECURITY_HEADERS.items():
             response.headers.setdefault(name, value)
         response.headers.setdefault("Cache-Control", "no-store")
@@ -192,12 +199,14 @@ def create_app(state: LabelingState, token: str, max_body_bytes: int = MAX_BODY_
             result = await run_in_threadpool(state.submit, iteration, segment_index, correction, batch_id)
         except SubmitError as error:
             return JSONResponse({"detail": error.message}, status_code=error.status)
+        snapshot = await run_in_threadpool(state.snapshot)  # so the page's header shows this answer at once
         return JSONResponse(
             {
                 "status": result.status,
                 "iteration": result.iteration,
                 "segment_index": result.segment_index,
                 "n_labels": result.n_labels,
+                "state": snapshot,
             }
         )
 
