@@ -74,3 +74,44 @@ def first_state_correction(action: int = 0) -> Any:
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(0)
+
+
+class FrameEnv(gym.Env):
+    """Images from its own seeded RNG, in episodes of scripted lengths that end by termination or truncation.
+
+    :param frame_shape: the shape of one uint8 frame
+    :param episodes: (length, truncated) of each episode in turn, cycled
+    :param zero_frames: probability that a frame is all zeros (as VecFrameStack's padding looks)
+    :param n_actions: actions; the reward is 1 for action 0, else 0
+    """
+
+    def __init__(
+        self,
+        frame_shape: tuple[int, ...] = (36, 36, 1),
+        episodes: Sequence[tuple[int, bool]] = ((30, False), (20, True)),
+        zero_frames: float = 0.0,
+        n_actions: int = 3,
+    ) -> None:
+        self.observation_space = gym.spaces.Box(0, 255, frame_shape, np.uint8)
+        self.action_space = gym.spaces.Discrete(n_actions)
+        self.episodes = list(episodes)
+        self.zero_frames = zero_frames
+        self.n_episodes = -1
+        self.t = 0
+
+    def _frame(self) -> np.ndarray:
+        if self.zero_frames > 0 and self.np_random.random() < self.zero_frames:
+            return np.zeros(self.observation_space.shape, np.uint8)
+        return self.np_random.integers(0, 256, self.observation_space.shape, dtype=np.uint8)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        self.n_episodes += 1
+        self.t = 0
+        return self._frame(), {}
+
+    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
+        self.t += 1
+        length, truncated = self.episodes[self.n_episodes % len(self.episodes)]
+        end = self.t >= length
+        return self._frame(), float(action == 0), end and not truncated, end and truncated, {}

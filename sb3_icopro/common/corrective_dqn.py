@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import io
 import pathlib
+import warnings
 import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -17,7 +18,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3 import DQN
-from stable_baselines3.common.buffers import DictReplayBuffer, NStepReplayBuffer, ReplayBuffer
+from stable_baselines3.common.buffers import NStepReplayBuffer, ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import (
@@ -35,11 +36,12 @@ from stable_baselines3.dqn.policies import CnnPolicy, DQNPolicy, MlpPolicy, Mult
 from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 
 from sb3_icopro.common.diagnostics import action_log_names, action_shares, disagreement_share, label_fit, q_values_in_batches
+from sb3_icopro.common.frame_buffer import FrameStackReplayBuffer, frame_stack_of
 from sb3_icopro.common.labeled_buffer import LabelBufferFullError, LabeledBuffer
 from sb3_icopro.common.losses import td_loss, td_targets
 from sb3_icopro.common.policies import DUELING_POLICY_ALIASES
 from sb3_icopro.common.recorder import IterationRecorder, action_names_of
-from sb3_icopro.common.replay import transitions_at
+from sb3_icopro.common.replay import observations_at, transitions_at
 from sb3_icopro.common.segments import SEGMENT_ALIGNMENTS, Segment, SegmentAlignment, cut_segments
 from sb3_icopro.labelers.base import Correction, Labeler, LabelSink, Query, validate_corrections
 
@@ -91,8 +93,11 @@ class CorrectiveDQN(DQN):
     :param train_freq: must be left ``None``: an iteration is ``steps_per_iteration`` steps
     :param gradient_steps: propagation minibatches per iteration; -1 (default, reference) makes one shuffled pass
         over the transitions of the last ``propagation_recent_iterations`` iterations; 0 is rejected
-    :param replay_buffer_class: SB3 replay buffer class; by default ``ReplayBuffer``, ``NStepReplayBuffer`` when
-        ``n_steps > 1``, ``DictReplayBuffer`` for Dict observations
+    :param replay_buffer_class: SB3 replay buffer class; by default
+        :class:`~sb3_icopro.common.frame_buffer.FrameStackReplayBuffer` (each frame stored once) for images stacked
+        by a ``VecFrameStack``, else SB3's choice: ``ReplayBuffer``, ``NStepReplayBuffer`` when ``n_steps > 1``,
+        ``DictReplayBuffer`` for Dict observations. A class given here is used as given; an n-step buffer gets
+        ``n_steps`` and ``gamma`` in its keyword arguments
     :param replay_buffer_kwargs: keyword arguments of the replay buffer
     :param optimize_memory_usage: SB3's memory-saving replay buffer (only with ``n_steps=1``)
     :param n_steps: n of the n-step TD term (reference 20); 1 keeps only the 1-step term
@@ -207,6 +212,8 @@ class CorrectiveDQN(DQN):
         )
         self.labeler = labeler
         self.label_store = label_store
+        # Saved with the model, so that load() chooses the buffer again only where the user did not choose it.
+        self._auto_replay_buffer = replay_buffer_class is None
         self.steps_per_iteration = steps_per_iteration
         self.segment_length = segment_length
         self.segment_alignment = segment_alignment
@@ -273,11 +280,12 @@ class CorrectiveDQN(DQN):
 
     def _setup_model(self) -> None:
         self._check_hyperparameters()
-        if self.replay_buffer_class in (ReplayBuffer, NStepReplayBuffer, DictReplayBuffer):
-            # SB3's own choice, restored by load(): let SB3 choose again from n_steps and the spaces.
-            self.replay_buffer_class = None
+        self._choose_replay_buffer()
         self.train_freq = TrainFreq(self.steps_per_iteration // self.n_envs, TrainFrequencyUnit.STEP)  # type: ignore[assignment]
-        super()._setup_model()
+        with warnings.catch_warnings():
+            # SB3 warns that a buffer it did not choose gets no n_steps: _choose_replay_buffer has given it them.
+            warnings.filterwarnings("ignore", message=r"`n_steps=\d+` is ignored because a custom `replay_buffer_class`")
+            super()._setup_model()
         assert self.replay_buffer is not None
         self.labeled_buffer = LabeledBuffer(
             self.labeled_buffer_size,
@@ -287,6 +295,30 @@ class CorrectiveDQN(DQN):
         )
         self.labeled_buffer.attach_env_buffer(self.replay_buffer.buffer_size, self.n_envs)
         self._recorder = IterationRecorder(record_frames=False)
+
+    def _choose_replay_buffer(self) -> None:
+        """The user's buffer class if given; else a frame buffer for a ``VecFrameStack`` of images; else SB3's choice.
+
+        An n-step buffer gets ``n_steps`` and ``gamma`` in ``replay_buffer_kwargs`` (SB3 gives them only to a buffer
+        it chose itself). After ``load()`` without an env, a frame buffer chosen before is kept.
+        """
+        kwargs = self.replay_buffer_kwargs
+        if self._auto_replay_buffer:
+            stack = frame_stack_of(self.env, self.observation_space) if self.env is not None else None
+            if stack is not None:
+                self.replay_buffer_class = FrameStackReplayBuffer
+                kwargs.update(n_stack=stack[0], channels_order=stack[1])
+            elif self.env is not None or self.replay_buffer_class is not FrameStackReplayBuffer:
+                self.replay_buffer_class = None  # SB3 chooses (again, after load()) from n_steps and the spaces
+                for key in ("n_stack", "channels_order"):
+                    kwargs.pop(key, None)
+        if self.replay_buffer_class is not None and issubclass(self.replay_buffer_class, NStepReplayBuffer):
+            for name, value in (("n_steps", self.n_steps), ("gamma", self.gamma)):
+                if kwargs.setdefault(name, value) != value:
+                    raise ValueError(
+                        f"replay_buffer_kwargs has {name}={kwargs[name]}, the model {name}={value}: give it once, "
+                        f"as {type(self).__name__}'s {name}"
+                    )
 
     # ----------------------------------------------------------------------------------------------- collection
     def _on_step(self) -> None:
@@ -361,7 +393,7 @@ class CorrectiveDQN(DQN):
         """Record the share of each greedy action on the newest iteration's states (``diagnostics/greedy_<name>``)."""
         assert self.replay_buffer is not None
         positions = self._newest_positions()
-        observations = self._raw_observations(positions, slice(None))  # type: ignore[arg-type]
+        observations = self._raw_observations(positions, slice(None))
         if isinstance(observations, dict):
             flat: np.ndarray | dict[str, np.ndarray] = {
                 key: value.reshape(-1, *value.shape[2:]) for key, value in observations.items()
@@ -469,11 +501,9 @@ class CorrectiveDQN(DQN):
             )
         return queries
 
-    def _raw_observations(self, positions: np.ndarray, env_index: int) -> np.ndarray | dict[str, np.ndarray]:
-        observations = self.replay_buffer.observations  # type: ignore[union-attr]
-        if isinstance(observations, dict):
-            return {key: value[positions, env_index].copy() for key, value in observations.items()}
-        return observations[positions, env_index].copy()
+    def _raw_observations(self, positions: np.ndarray, env_index: int | slice) -> np.ndarray | dict[str, np.ndarray]:
+        assert self.replay_buffer is not None
+        return observations_at(self.replay_buffer, positions, env_index)
 
     def store_corrections(self, queries: Sequence[Query], corrections: Sequence[Correction]) -> int:
         """Put validated answers into the labeled buffer, all or nothing.

@@ -1,9 +1,12 @@
-"""Reading given transitions out of SB3's replay buffers.
+"""Reading given transitions out of SB3's replay buffers (and :class:`~sb3_icopro.common.frame_buffer.FrameStackReplayBuffer`).
 
 SB3 samples random (position, env) pairs; ICoPro's propagation phase instead makes shuffled passes over chosen
 transitions and needs the 1-step and the n-step view of the *same* transitions. SB3's ``_get_samples`` picks the
 env column at random, so we hand it a one-env view of the buffer (numpy views, no copy): with a single env column
 the choice is forced and SB3's own code (including the n-step return of ``NStepReplayBuffer``) does the rest.
+
+Stored observations are read through :func:`observations_at`, never from the arrays directly: a frame buffer's
+``observations`` are rebuilt from frames when indexed, and slicing them gives a view, as with SB3's arrays.
 """
 
 from __future__ import annotations
@@ -33,6 +36,27 @@ def one_env_view(buffer: ReplayBuffer, env_index: int) -> ReplayBuffer:
         elif array is not None:
             setattr(view, name, array[:, env_index : env_index + 1])
     return view
+
+
+def observations_at(
+    buffer: ReplayBuffer, positions: np.ndarray, env_indices: np.ndarray | int | slice
+) -> np.ndarray | dict[str, np.ndarray]:
+    """Copies of the observations stored at (``positions``, ``env_indices``), from any of SB3's buffers or a frame buffer.
+
+    :param buffer: the replay buffer
+    :param positions: (N,) buffer positions
+    :param env_indices: (N,) env columns, one env column for all, or ``slice(None)`` for every env (then the
+        result has an env axis after the positions axis)
+    :return: (N, *obs_shape) observations, (N, n_envs, *obs_shape) for ``slice(None)``, or a dict of them
+    """
+    positions = np.asarray(positions)
+    if positions.ndim != 1:
+        raise ValueError(f"positions must be a 1-d array, got shape {positions.shape}")
+    # An index array on the first axis makes numpy copy, and a frame buffer rebuilds: the rows are always new arrays.
+    observations: Any = buffer.observations
+    if isinstance(observations, dict):
+        return {key: value[positions, env_indices] for key, value in observations.items()}
+    return observations[positions, env_indices]
 
 
 def _concatenate(parts: list[ReplayBufferSamples]) -> ReplayBufferSamples:
@@ -75,4 +99,4 @@ def transitions_at(
     return _concatenate(parts)  # type: ignore[arg-type]
 
 
-__all__ = ["DictReplayBufferSamples", "one_env_view", "transitions_at"]
+__all__ = ["DictReplayBufferSamples", "observations_at", "one_env_view", "transitions_at"]
