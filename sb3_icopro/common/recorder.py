@@ -27,11 +27,16 @@ def action_names_of(env: VecEnv) -> list[str] | None:
     return None
 
 
+# Asked first: a SubprocVecEnv's worker dies on a call of a method its env lacks.
 def _atari_action_names(env: VecEnv) -> list[str]:
+    if not env.has_attr("get_action_meanings"):
+        return []
     return env.env_method("get_action_meanings", indices=[0])[0]
 
 
 def _highway_action_names(env: VecEnv) -> list[str]:
+    if not env.has_attr("action_type"):
+        return []
     action_type = env.get_attr("unwrapped", indices=[0])[0].action_type
     actions = action_type.actions
     return [actions[index] for index in sorted(actions)]
