@@ -2,22 +2,30 @@
 
     python benchmarks/cost.py --task cartpole-zero --out benchmarks/results/cost_cartpole-zero.json
     python benchmarks/cost.py --task pong --iterations 3 --out benchmarks/results/cost_pong.json
+    python benchmarks/cost.py --task pong --iterations 2 --compare-buffers --out benchmarks/results/cost_pong_buffers.json
 
 The task's own ICoPro settings are used (benchmarks/tasks.py), with a fixed number of propagation gradient steps.
 Both are measured by this one command, one after the other, each in a fresh process (so each peak memory is its
 own). DQN is
 configured to collect the same iterations (``train_freq = steps_per_iteration``) and make the same gradient steps
 per iteration as ICoPro's propagation phase; ICoPro's finetune phase comes on top and is reported apart.
+
+``--replay-buffer`` picks the replay buffer of both: ``sb3`` (SB3's ``NStepReplayBuffer``, the default) or
+``frames`` (:class:`~sb3_icopro.common.frame_buffer.FrameStackReplayBuffer`, image tasks only).
+``--compare-buffers`` measures ICoPro alone, with SB3's buffer and then with the frame buffer, and reports the
+ratio of their times and whether the two trained networks are equal to the bit (same seed: they should be).
 """
 
 from __future__ import annotations
 
 import argparse
 import functools
+import hashlib
 import json
 import pathlib
 import platform
 import resource
+import statistics
 import sys
 import time
 from collections import defaultdict
@@ -27,6 +35,7 @@ from typing import Any
 
 import torch as th
 from stable_baselines3 import DQN
+from stable_baselines3.common.buffers import NStepReplayBuffer
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
@@ -34,8 +43,11 @@ from run import commit_hash
 from tasks import TASKS
 
 from sb3_icopro import ICoPro, OracleLabeler
+from sb3_icopro.common.frame_buffer import FrameStackReplayBuffer
 
 PHASES = ("query_labels", "finetune_phase", "sync_target_network", "propagation_phase")
+REPLAY_BUFFERS = ("sb3", "frames")
+RATIO_KEYS = ("seconds_per_env_step", "seconds_per_gradient_step", "peak_rss_mb")
 
 
 def timed(model: Any, names: tuple[str, ...], seconds: dict[str, float]) -> None:
@@ -54,15 +66,35 @@ def timed(model: Any, names: tuple[str, ...], seconds: dict[str, float]) -> None
         setattr(model, name, wrapper)
 
 
+def parameters_digest(model: Any) -> str:
+    """SHA-256 of the Q-network's parameters, bit for bit."""
+    digest = hashlib.sha256()
+    for name, tensor in model.q_net.state_dict().items():
+        digest.update(name.encode())
+        digest.update(tensor.detach().cpu().numpy().tobytes())
+    return digest.hexdigest()
+
+
 def measure(
-    algo: str, task_name: str, iterations: int, gradient_steps: int, seed: int, task_encoder: bool = True
+    algo: str,
+    task_name: str,
+    iterations: int,
+    gradient_steps: int,
+    seed: int,
+    task_encoder: bool = True,
+    replay_buffer: str = "sb3",
 ) -> dict[str, Any]:
     task = TASKS[task_name]
     params = task.hyperparams
     steps = params["steps_per_iteration"]
-    common = dict(learning_rate=1e-4, batch_size=128, gamma=0.99, seed=seed, buffer_size=params["buffer_size"])
+    common: dict[str, Any] = dict(learning_rate=1e-4, batch_size=128, gamma=0.99, seed=seed, buffer_size=params["buffer_size"])
     if task_encoder and task.policy_kwargs:
         common["policy_kwargs"] = task.policy_kwargs
+    if replay_buffer == "frames":
+        common["replay_buffer_class"] = FrameStackReplayBuffer
+        common["replay_buffer_kwargs"] = dict(n_stack=4, n_steps=params["n_steps"], gamma=0.99)
+    elif algo == "icopro":
+        common["replay_buffer_class"] = NStepReplayBuffer  # ICoPro would choose the frame buffer for stacked frames
     seconds: dict[str, float] = defaultdict(float)
     if algo == "icopro":
         kwargs = {**params, "gradient_steps": gradient_steps, **common}
@@ -89,6 +121,8 @@ def measure(
     training = sum(seconds.values())
     return {
         "algo": algo,
+        "replay_buffer": type(model.replay_buffer).__name__,
+        "parameters_sha256": parameters_digest(model),
         "features_extractor": type(model.q_net.features_extractor).__name__,
         "env_steps": model.num_timesteps,
         "gradient_steps": model._n_updates,
@@ -114,27 +148,52 @@ def main(argv: list[str] | None = None) -> None:
         action="store_true",
         help="use SB3's default features extractor (NatureCNN for images), not the task's",
     )
+    parser.add_argument("--replay-buffer", choices=REPLAY_BUFFERS, default="sb3", help="the replay buffer of both")
+    parser.add_argument(
+        "--compare-buffers", action="store_true", help="ICoPro with SB3's buffer, then with the frame buffer (no DQN)"
+    )
+    parser.add_argument("--repeats", type=int, default=1, help="with --compare-buffers: pairs of runs, alternating")
     parser.add_argument("--out", type=pathlib.Path, default=None)
     args = parser.parse_args(argv)
-    results = {}
-    for algo in ("dqn", "icopro"):
+    runs = (
+        [("icopro", "sb3"), ("icopro", "frames")] * args.repeats
+        if args.compare_buffers
+        else [("dqn", args.replay_buffer), ("icopro", args.replay_buffer)]
+    )
+    results: dict[tuple[str, str], list[dict[str, Any]]] = defaultdict(list)
+    for algo, buffer in runs:
         with ProcessPoolExecutor(max_workers=1, mp_context=get_context("spawn")) as pool:
-            results[algo] = pool.submit(
-                measure, algo, args.task, args.iterations, args.gradient_steps, args.seed, not args.sb3_encoder
-            ).result()
-    dqn, icopro = results["dqn"], results["icopro"]
-    report = {
+            results[algo, buffer].append(
+                pool.submit(
+                    measure, algo, args.task, args.iterations, args.gradient_steps, args.seed, not args.sb3_encoder, buffer
+                ).result()
+            )
+    report: dict[str, Any] = {
         "task": args.task,
         "commit": commit_hash(),
         "machine": f"{platform.processor() or platform.machine()}, {th.get_num_threads()} torch threads",
         "iterations": args.iterations,
-        "dqn": dqn,
-        "icopro": icopro,
-        "ratio_icopro_over_dqn": {
-            "seconds_per_env_step": round(icopro["seconds_per_env_step"] / dqn["seconds_per_env_step"], 2),
-            "seconds_per_gradient_step": round(icopro["seconds_per_gradient_step"] / dqn["seconds_per_gradient_step"], 2),
-        },
     }
+    if args.compare_buffers:
+        sb3, frames = results["icopro", "sb3"], results["icopro", "frames"]
+        report.update(
+            icopro_sb3_buffer=sb3,
+            icopro_frame_buffer=frames,
+            # Of the medians over the repeats (the machine's load moves single runs).
+            ratio_frame_buffer_over_sb3_buffer={
+                key: round(statistics.median(r[key] for r in frames) / statistics.median(r[key] for r in sb3), 3)
+                for key in RATIO_KEYS
+            },
+            same_parameters=len({r["parameters_sha256"] for r in sb3 + frames}) == 1,
+        )
+    else:
+        (dqn,), (icopro,) = results["dqn", args.replay_buffer], results["icopro", args.replay_buffer]
+        report.update(
+            replay_buffer=args.replay_buffer,
+            dqn=dqn,
+            icopro=icopro,
+            ratio_icopro_over_dqn={key: round(icopro[key] / dqn[key], 2) for key in RATIO_KEYS[:2]},
+        )
     text = json.dumps(report, indent=2)
     print(text)
     if args.out is not None:

@@ -2,6 +2,7 @@
 
 import csv
 import json
+import os
 import pathlib
 import subprocess
 import sys
@@ -89,3 +90,42 @@ def test_cost_benchmark_reports_ratios(tmp_path):
         "propagation_phase",
     }
     assert report["ratio_icopro_over_dqn"]["seconds_per_gradient_step"] > 0
+
+
+def test_memory_benchmark_measures_the_buffers_on_pong(tmp_path):
+    out = tmp_path / "memory.json"
+    run(str(BENCHMARKS / "memory.py"), "--capacity", "300", "--steps", "400", "--out", str(out))
+    report = json.loads(out.read_text())
+    buffers = report["buffers"]
+    assert report["observation_shape"] == [4, 84, 84] and report["frame_stack_samples_equal_sb3_nstep"] is True
+    assert buffers["sb3_nstep"]["bytes_per_transition"] > 2 * 4 * 84 * 84  # observation and next observation
+    assert 4 * 84 * 84 < buffers["sb3_optimize_memory_usage"]["bytes_per_transition"] < 2 * 4 * 84 * 84
+    assert 84 * 84 < buffers["frame_stack"]["bytes_per_transition"] < 8000
+    assert report["paper_config"]["propagated_transitions"] == 320_000
+    assert report["paper_config"]["config_buffer_size"] >= report["paper_config"]["buffer_size_needed"] == 320_001
+    assert report["projected_gb"]["frame_stack"] < report["projected_gb"]["sb3_nstep"] / 7
+
+
+def test_gpu_script_runs_on_a_cpu_with_a_tiny_budget(tmp_path):
+    """benchmarks/gpu.sh without its set-up, a budget of seconds and tiny iterations: the report it writes."""
+    out = tmp_path / "gpu.json"
+    sizes = ["steps_per_iteration=100", "segment_length=10", "queries_per_iteration=2", "propagation_recent_iterations=2"]
+    sizes += ["buffer_size=1000", "labeled_buffer_size=500", "learning_starts=50", "icopro.finetune_max_epochs=2"]
+    env = {**os.environ, "GPU_SKIP_SETUP": "1", "PYTHON": sys.executable, "GPU_BUDGET_SECONDS": "4", "GPU_OUT": str(out)}
+    result = subprocess.run(
+        ["bash", str(BENCHMARKS / "gpu.sh"), "--device", "cpu", "--eval-episodes", "1", "--set", *sizes],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    report = json.loads(out.read_text())
+    for algo in ("icopro", "dqn"):
+        measured = report[algo]
+        assert measured["replay_buffer"] == "FrameStackReplayBuffer" and measured["features_extractor"] == "NatureCNN"
+        assert measured["env_steps"] > 0 and measured["env_steps_per_second"] > 0 and measured["training_seconds"] >= 4
+        assert len(measured["true_return_greedy"]) == 1 and -21 <= measured["true_return_greedy"][0] <= 21
+    assert report["icopro"]["iterations"] >= 1 and report["icopro"]["gradient_steps"] > 0
+    assert report["icopro"]["hyperparameters"]["steps_per_iteration"] == 100
+    assert report["dqn"]["hyperparameters"]["learning_starts"] == 50

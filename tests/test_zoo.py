@@ -17,6 +17,7 @@ from stable_baselines3.common.atari_wrappers import EpisodicLifeEnv
 import sb3_icopro.envs  # noqa: F401  (registers the ids)
 from sb3_icopro import ICoPro, LabelerCallback, OracleLabeler
 from sb3_icopro.callbacks import TrueRewardEvalCallback, TrueRewardLoggerCallback
+from sb3_icopro.common.frame_buffer import FrameStackReplayBuffer
 from sb3_icopro.common.torch_layers import SmallAtariCNN
 from sb3_icopro.envs import TRUE_REWARD_KEY
 from sb3_icopro.experts import CartPoleExpert
@@ -246,6 +247,7 @@ def test_config_entry_instantiates_and_steps(algo, key, tmp_path):
         assert TRUE_REWARD_KEY in infos[0]
     if atari:
         assert env.observation_space.shape == (4, 84, 84)
+        assert type(model.replay_buffer) is FrameStackReplayBuffer and model.replay_buffer.n_steps == entry["n_steps"]
         assert env.env_is_wrapped(EpisodicLifeEnv)[0]
         assert not manager.create_envs(1, eval_env=True).env_is_wrapped(EpisodicLifeEnv)[0]
     env.close()
@@ -260,6 +262,8 @@ def test_dqn_config_entry_instantiates_and_steps(algo, key, tmp_path):
     manager = _manager(tmp_path / "run", env_id, algo=algo, config=str(CONFIG_DIR / "dqn.yml"), **overrides)
     model, _ = manager.setup_experiment()
     assert type(model).__name__ == "DQN"
+    if atari:
+        assert type(model.replay_buffer) is FrameStackReplayBuffer and model.replay_buffer.n_steps == 20
     env = model.get_env()
     obs = env.reset()
     for _ in range(2):

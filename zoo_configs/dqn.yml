@@ -48,7 +48,11 @@ atari: &atari
   n_timesteps: !!float 2e6
   learning_rate: !!float 1e-4
   batch_size: 128
-  buffer_size: 320000  # ICoPro's propagation window (64 x 5000 steps); about 18 GB with next observations
+  buffer_size: 320001  # as ICoPro's (its propagation window, 64 x 5000 steps, and one slot)
+  # Each frame stored once, as for ICoPro: 2.4 GB where SB3's NStepReplayBuffer takes 18 GB. SB3's DQN passes
+  # n_steps only to a buffer it chose itself, so they are given here too.
+  replay_buffer_class: {class: sb3_icopro.common.frame_buffer.FrameStackReplayBuffer, call: false}
+  replay_buffer_kwargs: {n_stack: 4, n_steps: 20, gamma: 0.99}
   learning_starts: 5000
   train_freq: 4
   gradient_steps: 1

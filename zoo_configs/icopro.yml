@@ -111,10 +111,14 @@ atari: &atari
   batch_size: 128
   learning_rate: !!float 1e-4
   finetune_learning_rate: !!float 1e-4
-  # The propagation window, 64 x 5000. Frames are 4x84x84 bytes and n-step buffers keep next observations too:
-  # about 18 GB of memory.
-  buffer_size: 320000
-  labeled_buffer_size: 200000  # 400 iterations x 20 queries x 25 steps, allocated lazily (about 5.6 GB if full)
+  # The propagation window, 64 x 5000 transitions, and the slot at the buffer's `pos`, which the propagation phase
+  # never reads. Stored one frame a transition (7.4 KB, where SB3's NStepReplayBuffer keeps two 4x84x84 stacks,
+  # 56 KB): 2.4 GB instead of 18 GB (benchmarks/memory.py, docs/results.md). ICoPro would choose this buffer by itself
+  # for frame_stack's VecFrameStack; it is named here so that the config says what it runs.
+  buffer_size: 320001
+  replay_buffer_class: {class: sb3_icopro.common.frame_buffer.FrameStackReplayBuffer, call: false}
+  replay_buffer_kwargs: {n_stack: 4}  # frame_stack above; n_steps and gamma are ICoPro's own
+  labeled_buffer_size: 200000  # 400 iterations x 20 queries x 25 steps, allocated lazily (about 5.7 GB if full)
 
 # Pong and Freeway have scripted labelers that read the emulator RAM (sb3_icopro.envs.atari_ram,
 # sb3_icopro.experts.pong / .freeway).
