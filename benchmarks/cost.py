@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import functools
 import hashlib
-import json
 import pathlib
 import platform
 import resource
@@ -39,7 +38,7 @@ from stable_baselines3.common.buffers import NStepReplayBuffer
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
-from run import commit_hash
+from run import commit_hash, write_report
 from tasks import TASKS
 
 from sb3_icopro import ICoPro, OracleLabeler
@@ -47,21 +46,22 @@ from sb3_icopro.common.frame_buffer import FrameStackReplayBuffer
 
 PHASES = ("query_labels", "finetune_phase", "sync_target_network", "propagation_phase")
 REPLAY_BUFFERS = ("sb3", "frames")
-RATIO_KEYS = ("seconds_per_env_step", "seconds_per_gradient_step", "peak_rss_mb")
+RATIO_KEYS = ("seconds_per_env_step", "seconds_per_gradient_step", "cpu_seconds_per_gradient_step", "peak_rss_mb")
 
 
-def timed(model: Any, names: tuple[str, ...], seconds: dict[str, float]) -> None:
-    """Wrap ``model``'s methods so their time adds up in ``seconds``."""
+def timed(model: Any, names: tuple[str, ...], seconds: dict[str, float], cpu_seconds: dict[str, float]) -> None:
+    """Wrap ``model``'s methods so their wall time adds up in ``seconds`` and their CPU time in ``cpu_seconds``."""
     for name in names:
         method = getattr(model, name)
 
         @functools.wraps(method)
         def wrapper(*args: Any, _method: Any = method, _name: str = name, **kwargs: Any) -> Any:
-            start = time.perf_counter()
+            start, cpu_start = time.perf_counter(), time.process_time()
             try:
                 return _method(*args, **kwargs)
             finally:
                 seconds[_name] += time.perf_counter() - start
+                cpu_seconds[_name] += time.process_time() - cpu_start
 
         setattr(model, name, wrapper)
 
@@ -96,11 +96,12 @@ def measure(
     elif algo == "icopro":
         common["replay_buffer_class"] = NStepReplayBuffer  # ICoPro would choose the frame buffer for stacked frames
     seconds: dict[str, float] = defaultdict(float)
+    cpu_seconds: dict[str, float] = defaultdict(float)
     if algo == "icopro":
         kwargs = {**params, "gradient_steps": gradient_steps, **common}
         labeler = OracleLabeler(task.make_expert("labeler"))
         model: Any = ICoPro(task.policy, task.make_env(seed, True), labeler=labeler, **kwargs)
-        timed(model, PHASES, seconds)
+        timed(model, PHASES, seconds, cpu_seconds)
     else:
         model = DQN(
             task.policy,
@@ -114,7 +115,7 @@ def measure(
             exploration_final_eps=0.001,
             **common,
         )
-        timed(model, ("train",), seconds)
+        timed(model, ("train",), seconds, cpu_seconds)
     start = time.perf_counter()
     model.learn(iterations * steps)
     total = time.perf_counter() - start
@@ -133,6 +134,9 @@ def measure(
         "phase_seconds": {name: round(value, 2) for name, value in seconds.items()},
         "seconds_per_env_step": total / model.num_timesteps,
         "seconds_per_gradient_step": seconds.get("propagation_phase", seconds.get("train", 0.0)) / max(model._n_updates, 1),
+        # CPU time of the process (all its threads): what the step costs, whatever else the machine runs.
+        "cpu_seconds_per_gradient_step": cpu_seconds.get("propagation_phase", cpu_seconds.get("train", 0.0))
+        / max(model._n_updates, 1),
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
     }
 
@@ -194,11 +198,7 @@ def main(argv: list[str] | None = None) -> None:
             icopro=icopro,
             ratio_icopro_over_dqn={key: round(icopro[key] / dqn[key], 2) for key in RATIO_KEYS[:2]},
         )
-    text = json.dumps(report, indent=2)
-    print(text)
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text + "\n")
+    write_report(report, args.out)
 
 
 if __name__ == "__main__":

@@ -20,7 +20,6 @@ CPU with tiny iterations and a budget of seconds).
 from __future__ import annotations
 
 import argparse
-import json
 import pathlib
 import platform
 import resource
@@ -38,7 +37,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
-from run import commit_hash
+from run import commit_hash, write_report
 
 from sb3_icopro import ICoPro
 from sb3_icopro.callbacks import TrueRewardLoggerCallback, evaluate_true_reward
@@ -153,11 +152,7 @@ def main(argv: list[str] | None = None) -> None:
         "overrides": args.set,
         **results,
     }
-    text = json.dumps(report, indent=2)
-    print(text)
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text + "\n")
+    write_report(report, args.out)
 
 
 if __name__ == "__main__":

@@ -19,7 +19,6 @@ the config's ``labeled_buffer_size`` (its bound when every answer is "all good")
 from __future__ import annotations
 
 import argparse
-import json
 import pathlib
 import platform
 import sys
@@ -36,7 +35,7 @@ from stable_baselines3.common.vec_env import VecTransposeImage
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
-from run import commit_hash
+from run import commit_hash, write_report
 
 from sb3_icopro.common.frame_buffer import FrameStackReplayBuffer
 from sb3_icopro.common.labeled_buffer import LabeledBuffer
@@ -185,11 +184,7 @@ def main(argv: list[str] | None = None) -> None:
         "projected_labeled_buffer_gb_if_full": round(label_bytes / 1e9, 2),
         "bytes_per_label": round(label_bytes / config["labeled_buffer_size"], 1),
     }
-    text = json.dumps(report, indent=2)
-    print(text)
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text + "\n")
+    write_report(report, args.out)
 
 
 if __name__ == "__main__":

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import csv
 import itertools
+import json
 import os
 import pathlib
 import resource
@@ -95,6 +96,15 @@ def commit_hash() -> str:
         return out.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
+
+
+def write_report(report: dict[str, Any], out: pathlib.Path | None) -> None:
+    """Print ``report`` as JSON, and write it to ``out`` when given (the benchmarks' JSON results)."""
+    text = json.dumps(report, indent=2)
+    print(text)
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text + "\n")
 
 
 class EpsilonExpert:

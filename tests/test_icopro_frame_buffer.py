@@ -9,6 +9,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecFram
 
 from sb3_icopro import PVP, RLIF, DQfD, ICoPro
 from sb3_icopro.common.frame_buffer import FrameStackReplayBuffer
+from sb3_icopro.common.torch_layers import SmallAtariCNN
+from sb3_icopro.envs.atari import make_atari_vec_env
 
 TINY = dict(
     steps_per_iteration=60,
@@ -133,4 +135,21 @@ def test_subprocess_envs_train_as_dummy_envs():
     dummy = trained(make(env=frame_env(n_envs=2)), 120)
     subprocess.get_env().close()
     assert subprocess.iteration == dummy.iteration == 2
+    assert_same_parameters(subprocess, dummy)
+
+
+def test_atari_in_subprocesses_trains_as_in_this_process():
+    """Pong with two envs, each in its own process: the iterations and the network of two envs in this process."""
+
+    def train(vec_env_cls):
+        env = make_atari_vec_env("PongNoFrameskip-v4", n_envs=2, seed=0, vec_env_cls=vec_env_cls)
+        small = dict(features_extractor_class=SmallAtariCNN)
+        model = trained(make(env=env, steps_per_iteration=100, finetune_max_epochs=1, policy_kwargs=small), 200)
+        env.close()
+        return model
+
+    subprocess, dummy = train(SubprocVecEnv), train(DummyVecEnv)
+    assert isinstance(subprocess.replay_buffer, FrameStackReplayBuffer) and subprocess.replay_buffer.pos == 100
+    assert subprocess.iteration == dummy.iteration == 2 and subprocess.num_timesteps == 200
+    assert subprocess._n_updates == dummy._n_updates > 0
     assert_same_parameters(subprocess, dummy)

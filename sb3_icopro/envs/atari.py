@@ -12,6 +12,7 @@ same as one shark.
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import gymnasium as gym
@@ -23,7 +24,7 @@ from stable_baselines3.common.atari_wrappers import (
     WarpFrame,
 )
 from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.vec_env import VecEnv, VecFrameStack
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecFrameStack
 
 from sb3_icopro.envs.atari_ram import AtariRamInfoWrapper
 from sb3_icopro.envs.proxy import ProxyFn, ProxyRewardWrapper, sign_reward
@@ -99,6 +100,15 @@ def make_atari_env(
     return AtariProxyWrapper(env, terminal_on_life_loss=training, ram_in_info=ram_in_info, **wrapper_kwargs)
 
 
+def _make_ale_env(env_id: str) -> gym.Env:
+    """``gym.make`` of an ALE id, with SB3's ``make_vec_env`` default render mode, in any process: a SubprocVecEnv
+    worker has not imported ale_py, which registers the ids."""
+    import ale_py
+
+    gym.register_envs(ale_py)
+    return gym.make(env_id, render_mode="rgb_array")
+
+
 def make_atari_vec_env(
     env_id: str,
     n_envs: int = 1,
@@ -106,6 +116,7 @@ def make_atari_vec_env(
     training: bool = True,
     frame_stack: int = 4,
     ram_in_info: bool = False,
+    vec_env_cls: type[DummyVecEnv] | type[SubprocVecEnv] | None = None,
     **wrapper_kwargs: Any,
 ) -> VecEnv:
     """Vectorised :func:`make_atari_env` with SB3's Monitor below the preprocessing and frames stacked.
@@ -119,15 +130,14 @@ def make_atari_vec_env(
     :param training: a lost life ends the episode
     :param frame_stack: frames stacked by ``VecFrameStack`` (reference 4); 0 or 1 for none
     :param ram_in_info: put the emulator RAM in ``info``
+    :param vec_env_cls: ``DummyVecEnv`` (default) or ``SubprocVecEnv`` (each env in its own process)
     :param wrapper_kwargs: other :class:`AtariProxyWrapper` arguments
     """
-    import ale_py
-
-    gym.register_envs(ale_py)
     env = make_vec_env(
-        env_id,
+        functools.partial(_make_ale_env, env_id),
         n_envs=n_envs,
         seed=seed,
+        vec_env_cls=vec_env_cls,
         wrapper_class=AtariProxyWrapper,
         wrapper_kwargs={"terminal_on_life_loss": training, "ram_in_info": ram_in_info, **wrapper_kwargs},
     )
