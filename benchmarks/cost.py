@@ -83,7 +83,10 @@ def measure(
     seed: int,
     task_encoder: bool = True,
     replay_buffer: str = "sb3",
+    torch_threads: int | None = None,
 ) -> dict[str, Any]:
+    if torch_threads is not None:
+        th.set_num_threads(torch_threads)
     task = TASKS[task_name]
     params = task.hyperparams
     steps = params["steps_per_iteration"]
@@ -157,6 +160,9 @@ def main(argv: list[str] | None = None) -> None:
         "--compare-buffers", action="store_true", help="ICoPro with SB3's buffer, then with the frame buffer (no DQN)"
     )
     parser.add_argument("--repeats", type=int, default=1, help="with --compare-buffers: pairs of runs, alternating")
+    parser.add_argument(
+        "--torch-threads", type=int, default=None, help="torch threads of each run (1: CPU times free of threads spinning)"
+    )
     parser.add_argument("--out", type=pathlib.Path, default=None)
     args = parser.parse_args(argv)
     runs = (
@@ -169,13 +175,21 @@ def main(argv: list[str] | None = None) -> None:
         with ProcessPoolExecutor(max_workers=1, mp_context=get_context("spawn")) as pool:
             results[algo, buffer].append(
                 pool.submit(
-                    measure, algo, args.task, args.iterations, args.gradient_steps, args.seed, not args.sb3_encoder, buffer
+                    measure,
+                    algo,
+                    args.task,
+                    args.iterations,
+                    args.gradient_steps,
+                    args.seed,
+                    not args.sb3_encoder,
+                    buffer,
+                    args.torch_threads,
                 ).result()
             )
     report: dict[str, Any] = {
         "task": args.task,
         "commit": commit_hash(),
-        "machine": f"{platform.processor() or platform.machine()}, {th.get_num_threads()} torch threads",
+        "machine": f"{platform.processor() or platform.machine()}, {args.torch_threads or th.get_num_threads()} torch threads",
         "iterations": args.iterations,
     }
     if args.compare_buffers:

@@ -86,19 +86,23 @@ def same_samples(ours: FrameStackReplayBuffer, theirs: NStepReplayBuffer, chunk:
     return True
 
 
-def seconds_per_batch(buffers: dict[str, Any], batch_size: int = 128, n_batches: int = 100, seed: int = 0) -> dict[str, float]:
-    """Seconds to read a propagation batch (its 1-step and n-step transitions), the same batches from each buffer."""
+def cpu_seconds_per_batch(
+    buffers: dict[str, Any], batch_size: int = 128, n_batches: int = 200, seed: int = 0
+) -> dict[str, float]:
+    """CPU seconds to read a propagation batch (its 1-step and n-step transitions, as tensors), the same batches from
+    each buffer, taking turns (which one goes first alternates)."""
     size = min(buffer.size() for buffer in buffers.values())
     batches = np.random.default_rng(seed).integers(0, size, (n_batches, batch_size))
     env_indices = np.zeros(batch_size, dtype=np.int64)
-    seconds = {}
-    for name, buffer in buffers.items():
-        start = time.perf_counter()
-        for positions in batches:
-            transitions_at(buffer, positions, env_indices)
-            transitions_at(buffer, positions, env_indices, n_step=True)
-        seconds[name] = (time.perf_counter() - start) / n_batches
-    return seconds
+    seconds = dict.fromkeys(buffers, 0.0)
+    names = list(buffers)
+    for index, positions in enumerate(batches):
+        for name in names if index % 2 == 0 else names[::-1]:
+            start = time.process_time()
+            transitions_at(buffers[name], positions, env_indices)
+            transitions_at(buffers[name], positions, env_indices, n_step=True)
+            seconds[name] += time.process_time() - start
+    return {name: value / n_batches for name, value in seconds.items()}
 
 
 def paper_config(env_id: str) -> dict[str, Any]:
@@ -173,8 +177,8 @@ def main(argv: list[str] | None = None) -> None:
         "buffers": results,
         "frame_stack_samples_equal_sb3_nstep": same_samples(ours, buffers["sb3_nstep"]),
         # The buffers' own share of a propagation gradient step (cost.py --compare-buffers times the whole step).
-        "seconds_per_propagation_batch_read": {
-            name: round(value, 5) for name, value in seconds_per_batch({name: buffers[name] for name in reads}).items()
+        "cpu_seconds_per_propagation_batch_read": {
+            name: round(value, 5) for name, value in cpu_seconds_per_batch({name: buffers[name] for name in reads}).items()
         },
         "ratio_sb3_nstep_over_frame_stack": round(
             results["sb3_nstep"]["bytes_per_transition"] / results["frame_stack"]["bytes_per_transition"], 2

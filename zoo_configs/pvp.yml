@@ -88,10 +88,12 @@ atari: &atari
   n_steps: 20
   batch_size: 128
   learning_rate: !!float 1e-4
-  # The propagation window, 64 x 5000. Frames are 4x84x84 bytes and n-step buffers keep next observations too:
-  # about 18 GB of memory.
-  buffer_size: 320000
-  labeled_buffer_size: 200000  # 400 iterations x 20 queries x 25 steps, allocated lazily (about 5.6 GB if full)
+  # The propagation window, 64 x 5000 transitions, and the slot at `pos` the propagation phase never reads. Each
+  # frame stored once (as in icopro.yml): 2.4 GB instead of SB3's 18 GB.
+  buffer_size: 320001
+  replay_buffer_class: {class: sb3_icopro.common.frame_buffer.FrameStackReplayBuffer, call: false}
+  replay_buffer_kwargs: {n_stack: 4}  # frame_stack above
+  labeled_buffer_size: 200000  # 400 iterations x 20 queries x 25 steps, allocated lazily (about 5.7 GB if full)
 
 # Pong and Freeway have scripted labelers that read the emulator RAM (sb3_icopro.envs.atari_ram,
 # sb3_icopro.experts.pong / .freeway).
