@@ -216,7 +216,7 @@ TASKS: dict[str, Task] = {
         timesteps={"smoke": 2048, "quick": 6144, "full": 30_720, "long": 61_440},
         eval_every={"smoke": 2048, "quick": 2048, "full": 10_240, "long": 10_240},
         eval_episodes={"smoke": 1, "quick": 1, "full": 2, "long": 2},
-        cost="FreewayNoFrameskip-v4, SmallAtariCNN on CPU: 35-58 min per ICoPro run, 9-28 min per PVP or DQN run (3-4 sharing)",
+        cost="FreewayNoFrameskip-v4, SmallAtariCNN on CPU: 35-58 min per ICoPro run, 9-28 min per PVP or DQN run",
         policy_kwargs=dict(features_extractor_class=SmallAtariCNN),
     ),
 }
