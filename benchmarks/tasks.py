@@ -6,6 +6,7 @@ the hyperparameters every algorithm shares on it, so that algorithms differ only
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -86,22 +87,16 @@ def _highway_expert(role: str) -> ScriptedExpert:
     return HighwayExpert.from_config(labeler_config(fast=True))
 
 
-def _pong_env(seed: int, training: bool) -> VecEnv:
+def _atari_env(env_id: str, seed: int, training: bool) -> VecEnv:
     from sb3_icopro.envs.atari import make_atari_vec_env
 
-    return make_atari_vec_env("PongNoFrameskip-v4", seed=seed, training=training, ram_in_info=True)
+    return make_atari_vec_env(env_id, seed=seed, training=training, ram_in_info=True)
 
 
 def _pong_expert(role: str) -> ScriptedExpert:
     from sb3_icopro.experts.pong import PongExpert
 
     return PongExpert(role=role)  # type: ignore[arg-type]
-
-
-def _freeway_env(seed: int, training: bool) -> VecEnv:
-    from sb3_icopro.envs.atari import make_atari_vec_env
-
-    return make_atari_vec_env("FreewayNoFrameskip-v4", seed=seed, training=training, ram_in_info=True)
 
 
 def _freeway_expert(role: str) -> ScriptedExpert:
@@ -173,7 +168,7 @@ TASKS: dict[str, Task] = {
     ),
     "pong": Task(
         name="pong",
-        make_env=_pong_env,
+        make_env=functools.partial(_atari_env, "PongNoFrameskip-v4"),
         make_expert=_pong_expert,
         policy="CnnPolicy",
         hyperparams=dict(
@@ -199,7 +194,7 @@ TASKS: dict[str, Task] = {
     # whole games (2,048 agent steps); one iteration is about one game.
     "freeway": Task(
         name="freeway",
-        make_env=_freeway_env,
+        make_env=functools.partial(_atari_env, "FreewayNoFrameskip-v4"),
         make_expert=_freeway_expert,
         policy="CnnPolicy",
         hyperparams=dict(
