@@ -40,6 +40,7 @@ from sb3_icopro.common.frame_buffer import FrameStackReplayBuffer, frame_stack_o
 from sb3_icopro.common.labeled_buffer import LabelBufferFullError, LabeledBuffer
 from sb3_icopro.common.losses import td_loss, td_targets
 from sb3_icopro.common.policies import DUELING_POLICY_ALIASES
+from sb3_icopro.common.query_selection import QuerySelection, QuerySelector, SegmentSelection, make_selector, select_segments
 from sb3_icopro.common.recorder import IterationRecorder, action_names_of, display_action_names
 from sb3_icopro.common.replay import observations_at, transitions_at
 from sb3_icopro.common.segments import SEGMENT_ALIGNMENTS, Segment, SegmentAlignment, cut_segments
@@ -115,6 +116,10 @@ class CorrectiveDQN(DQN):
         :func:`~sb3_icopro.common.segments.cut_segments`
     :param queries_per_iteration: N_q, segments shown to the labeler per iteration (reference: Atari 20,
         highway 10); 0 trains from the labels already held
+    :param query_selection: which of the newest iteration's segments are queried: ``"uniform"`` (default, the
+        reference: drawn uniformly without replacement), a selector's name (``"uncertainty"``, ``"disagreement"``,
+        ``"td_error"``, ``"novelty"``; ``"<name>+uniform"`` draws a quarter of the queries uniformly), or a
+        :class:`~sb3_icopro.common.query_selection.QuerySelector`. See docs/icopro.md, "Query selection"
     :param max_labels: label budget: once the labeled buffer holds this many labels from queries, no more queries
         are made (the last batch is kept whole, so it may overshoot); ``None`` for no budget
     :param labeled_buffer_size: capacity of the labeled buffer (labels are never evicted)
@@ -139,6 +144,7 @@ class CorrectiveDQN(DQN):
         **DUELING_POLICY_ALIASES,
     }
     labeled_buffer: LabeledBuffer
+    query_selector: QuerySelector
 
     def __init__(
         self,
@@ -166,6 +172,7 @@ class CorrectiveDQN(DQN):
         segment_length: int = 10,
         segment_alignment: SegmentAlignment = "start",
         queries_per_iteration: int = 10,
+        query_selection: QuerySelection = "uniform",
         max_labels: int | None = None,
         labeled_buffer_size: int = 100_000,
         propagation_recent_iterations: int = 100,
@@ -218,6 +225,7 @@ class CorrectiveDQN(DQN):
         self.segment_length = segment_length
         self.segment_alignment = segment_alignment
         self.queries_per_iteration = queries_per_iteration
+        self.query_selection = query_selection
         self.max_labels = max_labels
         self.labeled_buffer_size = labeled_buffer_size
         self.propagation_recent_iterations = propagation_recent_iterations
@@ -248,6 +256,10 @@ class CorrectiveDQN(DQN):
                 f"segment_alignment must be one of {SEGMENT_ALIGNMENTS}, got {self.segment_alignment!r}",
             ),
             (self.queries_per_iteration >= 0, f"queries_per_iteration must be >= 0, got {self.queries_per_iteration}"),
+            (
+                isinstance(self.query_selection, str | QuerySelector),
+                f"query_selection must be a selector's name or a QuerySelector, got {self.query_selection!r}",
+            ),
             (
                 self.gradient_steps == -1 or self.gradient_steps >= 1,
                 f"gradient_steps must be -1 (one pass over recent transitions) or >= 1, got {self.gradient_steps}",
@@ -280,6 +292,7 @@ class CorrectiveDQN(DQN):
 
     def _setup_model(self) -> None:
         self._check_hyperparameters()
+        self.query_selector = make_selector(self.query_selection)
         self._choose_replay_buffer()
         self.train_freq = TrainFreq(self.steps_per_iteration // self.n_envs, TrainFrequencyUnit.STEP)  # type: ignore[assignment]
         with warnings.catch_warnings():
@@ -439,9 +452,12 @@ class CorrectiveDQN(DQN):
                 f"{type(self).__name__} has no labeler: pass labeler=..., use LabelerCallback(labeler), "
                 "or set queries_per_iteration=0 to train from the labels already held"
             )
-        queries = self.make_queries(self._draw_segments())
+        selection = self.select_segments()
+        queries = selection.annotate(self.make_queries(selection.pairs))
         if not queries:
             return 0
+        for key, value in selection.log_values().items():
+            self.logger.record(key, value)
         corrections = self.labeler.label(queries)
         validate_corrections(queries, corrections, int(self.action_space.n))  # type: ignore[attr-defined]
         if self.label_store is not None:
@@ -465,16 +481,20 @@ class CorrectiveDQN(DQN):
         steps = self.train_freq.frequency
         return (self.replay_buffer.pos - steps + np.arange(steps)) % self.replay_buffer.buffer_size
 
-    def _draw_segments(self) -> list[tuple[int, Segment]]:
-        """Draw ``queries_per_iteration`` of the newest iteration's segments, uniformly without replacement."""
+    def candidate_segments(self) -> list[Segment]:
+        """The newest iteration's segments that could be queried, env by env, in time order."""
         assert self.replay_buffer is not None
         positions = self._newest_positions()
-        segments = cut_segments(
-            positions, self.replay_buffer.dones[positions], self.segment_length, align=self.segment_alignment
-        )
-        n_queries = min(self.queries_per_iteration, len(segments))
-        chosen = np.sort(np.random.choice(len(segments), size=n_queries, replace=False))
-        return [(int(index), segments[index]) for index in chosen]
+        return cut_segments(positions, self.replay_buffer.dones[positions], self.segment_length, align=self.segment_alignment)
+
+    def select_segments(self) -> SegmentSelection:
+        """Choose ``queries_per_iteration`` of the candidate segments with the ``query_selection`` selector."""
+        segments = self.candidate_segments()
+        self.policy.set_training_mode(False)
+        try:
+            return select_segments(self.query_selector, self, segments, min(self.queries_per_iteration, len(segments)))
+        finally:
+            self.policy.set_training_mode(True)
 
     def make_queries(self, segments: Sequence[tuple[int, Segment]]) -> list[Query]:
         """Build the queries for (segment index, segment) pairs from the replay buffer and the recorder."""
@@ -650,7 +670,8 @@ class CorrectiveDQN(DQN):
     # ------------------------------------------------------------------------------------------ saving, loading
     def _excluded_save_params(self) -> list[str]:
         # The labeler is never pickled; labels are saved as .npz beside SB3's entries.
-        return [*super()._excluded_save_params(), "labeler", "label_store", "labeled_buffer", "_recorder"]
+        # The selector is rebuilt from query_selection (saved) by _setup_model.
+        return [*super()._excluded_save_params(), "labeler", "label_store", "labeled_buffer", "_recorder", "query_selector"]
 
     def save(
         self,

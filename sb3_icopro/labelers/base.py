@@ -37,6 +37,10 @@ class Query:
     :param frames: T RGB frames (H, W, 3) of the states, only when the labeler asked for them
     :param action_names: human-readable name of each action, when the environment provides them
     :param n_actions: size of the discrete action space, when known
+    :param selection_name: what chose the segment (see :mod:`sb3_icopro.common.query_selection`): a selector's
+        name (``"uncertainty"``, ...) when chosen for its score, ``"uniform"`` when drawn uniformly; ``None`` when
+        unknown (a query built by hand, or read back from an older record)
+    :param selection_score: the selector's score of the segment when it was chosen for it, else ``None``
     """
 
     observations: Observation
@@ -50,6 +54,8 @@ class Query:
     frames: Sequence[np.ndarray] | None = None
     action_names: Sequence[str] | None = None
     n_actions: int | None = None
+    selection_name: str | None = None
+    selection_score: float | None = None
 
     def __post_init__(self) -> None:
         length = len(self.actions)

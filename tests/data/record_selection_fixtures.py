@@ -50,9 +50,7 @@ class FlipFirstAction(Labeler):
 
     def label(self, queries):
         self.keys += [(query.iteration, query.segment_index, query.env_index) for query in queries]
-        return [
-            Correction({0: 1 - int(query.actions[0])}) if query.segment_index % 2 else Correction() for query in queries
-        ]
+        return [Correction({0: 1 - int(query.actions[0])}) if query.segment_index % 2 else Correction() for query in queries]
 
 
 def uniform_run() -> tuple[np.ndarray, np.ndarray]:
