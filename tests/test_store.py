@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import os
+import pathlib
 import select
+import shutil
 import signal
 import sqlite3
+import sys
 import threading
 import time
 
@@ -31,7 +35,12 @@ from sb3_icopro.labelers import (
     RecordedLabeler,
     load_labels,
 )
-from sb3_icopro.labelers.store import SCHEMA_NAME
+from sb3_icopro.labelers.store import SCHEMA_NAME, SCHEMA_VERSION
+
+sys.path.insert(0, str(pathlib.Path(__file__).parent / "data"))
+from record_selection_fixtures import STORE_ANSWERS, store_queries
+
+DATA = pathlib.Path(__file__).parent / "data"
 
 ANSWERS = [Correction({1: 0}), Correction(), Correction(skipped=True), Correction({0: 1, 3: 2})]
 
@@ -156,6 +165,63 @@ def test_truncated_damaged_and_foreign_files_are_reported_and_left_alone(tmp_pat
     connection.close()
     with pytest.raises(LabelStoreError, match="schema version 99"):
         LabelStore(newer)
+
+
+def test_a_store_written_before_query_selection_is_migrated_and_reads_back_the_same(tmp_path):
+    """tests/data/label_store_v1.sqlite was written at 7875b37 (schema version 1, no selection columns)."""
+    path = tmp_path / "v1.sqlite"
+    shutil.copyfile(DATA / "label_store_v1.sqlite", path)
+
+    def schema(path):
+        connection = sqlite3.connect(path)
+        version = connection.execute("SELECT version FROM schema").fetchone()[0]
+        columns = [row[1] for row in connection.execute("PRAGMA table_info(answers)")]
+        connection.close()
+        return version, columns
+
+    version, columns = schema(path)
+    assert version == 1 and "selection_name" not in columns
+    with LabelStore(path, run_id="v1-run") as store:
+        answers = list(store.answers("v1-run"))
+        assert [answer.correction for answer in answers] == STORE_ANSWERS
+        assert all(answer.selection_name is None and answer.selection_score is None for answer in answers)
+        labels = list(store.labels())
+        assert len(labels) == 1 + 5 and [label.action for label in labels][:1] == [1]
+        for query, answer in zip(store_queries(), answers, strict=True):
+            np.testing.assert_array_equal(answer.agent_actions, query.actions)
+        # New answers in the migrated store carry why their segment was chosen.
+        query = dataclasses.replace(make_query(2, 0), selection_name="uncertainty", selection_score=-0.25)
+        store.record([query], [Correction({1: 0})], labeler_name="scripted")
+    version, columns = schema(path)
+    assert version == SCHEMA_VERSION == 2 and columns[-2:] == ["selection_name", "selection_score"]
+    with LabelStore(path) as store:  # opened again: nothing to migrate, old and new answers read back
+        assert [answer.selection_name for answer in store.answers()] == [None, None, None, "uncertainty"]
+        assert store.answer("v1-run", 2, 0).selection_score == -0.25
+        assert len(store) == 7
+
+
+def test_selection_is_stored_with_each_answer_and_survives_salvage(tmp_path):
+    path = tmp_path / "labels.sqlite"
+    selections = [("uncertainty", -0.03125), ("uniform", None), ("td_error", 2.0), ("novelty", -0.0), (None, None)]
+    batch = [
+        dataclasses.replace(make_query(1, segment), selection_name=name, selection_score=score)
+        for segment, (name, score) in enumerate(selections)
+    ]
+    answers = [Correction({0: 1}), Correction(), Correction(skipped=True), Correction({2: 0}), Correction()]
+    with LabelStore(path, run_id="r") as store:
+        store.record(batch, answers, labeler_name="scripted")
+        stored = [(answer.selection_name, answer.selection_score) for answer in store.answers()]
+    assert stored == [("uncertainty", -0.03125), ("uniform", None), ("td_error", 2.0), ("novelty", 0.0), (None, None)]
+    connection = sqlite3.connect(path)
+    connection.execute("UPDATE answers SET selection_score = 0.5 WHERE segment_index = 0")
+    connection.commit()
+    connection.close()
+    with LabelStore(path) as store, pytest.raises(LabelStoreCorruptError, match=r"answer 1 .* fails its checksum"):
+        list(store.answers())
+    report = LabelStore.salvage(path, tmp_path / "salvaged.sqlite")
+    assert (report.answers, report.dropped) == (4, 1)
+    with LabelStore(tmp_path / "salvaged.sqlite") as salvaged:
+        assert [(answer.selection_name, answer.selection_score) for answer in salvaged.answers()] == stored[1:]
 
 
 def test_damage_inside_rows_is_found_never_returned(tmp_path):

@@ -29,17 +29,20 @@ from sb3_icopro.labelers.store import (
     LabelStore,
     LabelStoreCorruptError,
     _checksum,
+    answer_checksum,
     decode_answer,
     decode_array,
 )
 
 logger = logging.getLogger(__name__)
 
-# Column types of a row as stored (INTEGER PRIMARY KEY columns are NULL: the rowid holds them).
-_SHAPES: dict[str, tuple[type, ...]] = {
-    "answers": (type(None), str, int, int, int, bytes, str, str, str, float, int),
-    "labels": (type(None), int, int, int, int, int, int),
-    "observations": (int, str, str, str, bytes, int),
+# Column types of a row as stored (INTEGER PRIMARY KEY columns are NULL: the rowid holds them); a tuple of types
+# for a nullable column. An answer written before its store was migrated to schema version 2 lacks the last two.
+_ANSWER_V1 = (type(None), str, int, int, int, bytes, str, str, str, float, int)
+_SHAPES: dict[str, tuple[tuple[type | tuple[type, ...], ...], ...]] = {
+    "answers": (_ANSWER_V1, (*_ANSWER_V1, (str, type(None)), (float, type(None)))),
+    "labels": ((type(None), int, int, int, int, int, int),),
+    "observations": ((int, str, str, str, bytes, int),),
 }
 
 
@@ -53,13 +56,15 @@ class _Damaged(ValueError):
 
 def _table_of(values: tuple[Value, ...]) -> tuple[str, tuple[Any, ...]] | None:
     """(table, values as the ``sqlite3`` module returns them) of a row of the store's tables, else ``None``."""
-    for table, types in _SHAPES.items():
-        if len(values) != len(types):
-            continue
-        # SQLite stores a whole REAL as an integer: read it back as the float it was.
-        read = tuple(float(v) if t is float and type(v) is int else v for v, t in zip(values, types, strict=True))
-        if all(type(value) is kind for value, kind in zip(read, types, strict=True)):
-            return table, read
+    for table, shapes in _SHAPES.items():
+        for types in shapes:
+            if len(values) != len(types):
+                continue
+            kinds = [kind if isinstance(kind, tuple) else (kind,) for kind in types]
+            # SQLite stores a whole REAL as an integer: read it back as the float it was.
+            read = tuple(float(v) if float in k and type(v) is int else v for v, k in zip(values, kinds, strict=True))
+            if all(type(value) in kind for value, kind in zip(read, kinds, strict=True)):
+                return table, read
     return None
 
 
@@ -230,11 +235,11 @@ def _rebuild(
 
     :raises _Damaged: naming what is missing or fails its checksum
     """
-    columns = values[1:-1]
-    if _checksum(*columns) != values[-1]:
+    columns, checksum, selection = values[1:10], values[10], (*values[11:13], None, None)[:2]
+    if answer_checksum(columns, *selection) != checksum:
         raise _Damaged("its row fails its checksum")
     try:
-        answer = decode_answer(columns)
+        answer = decode_answer(columns, *selection)
     except ValueError as error:
         raise _Damaged(f"its row does not decode ({error})") from error
     correction = answer.correction
@@ -257,6 +262,8 @@ def _rebuild(
         segment_index=answer.segment_index,
         buffer_positions=np.full(length, -1),
         env_index=answer.env_index,
+        selection_name=answer.selection_name,
+        selection_score=answer.selection_score,
     )
     return query, correction, answer.labeler_name
 

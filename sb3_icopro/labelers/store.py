@@ -9,12 +9,16 @@ No pickle: observations are stored as raw bytes with their dtype, shape and a CR
 A file that is truncated, damaged or not a label store is reported with :class:`LabelStoreCorruptError`, naming
 the file, and is never modified; :meth:`LabelStore.salvage` copies what is intact into a new file.
 
-Tables (schema version 1): ``schema`` (the version), ``answers`` (one row per answered query: run, iteration,
+Tables (schema version 2): ``schema`` (the version), ``answers`` (one row per answered query: run, iteration,
 segment, the agent's actions over the segment, the corrections, "skipped"/"all_good"/"corrected", labeler name,
-time), ``labels`` (one row per label the answer adds: step, agent action, label action, all-good flag),
-``observations`` (the labeled state, per Dict key), ``pending_writes`` (a write that has begun and not yet
-committed: what is left there by a killed writer is reported as an interrupted write), and a view ``label_rows``
-joining a label with its answer.
+time, and why the segment was queried: the selector's name and score, NULL where unknown), ``labels`` (one row
+per label the answer adds: step, agent action, label action, all-good flag), ``observations`` (the labeled state,
+per Dict key), ``pending_writes`` (a write that has begun and not yet committed: what is left there by a killed
+writer is reported as an interrupted write), and a view ``label_rows`` joining a label with its answer.
+
+Version 2 added the ``answers`` columns ``selection_name`` and ``selection_score`` (query selection). An intact
+version-1 store is migrated when it is opened: the two columns are added, NULL for the answers it holds, which read
+back as before. A store of a later version than this code's is refused.
 """
 
 from __future__ import annotations
@@ -42,7 +46,7 @@ if TYPE_CHECKING:
 logger = logging.getLogger(__name__)
 
 SCHEMA_NAME = "sb3_icopro.label_store"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 _SQLITE_HEADER = b"SQLite format 3\x00"
 _TABLES = ("schema", "answers", "labels", "observations", "pending_writes")
 
@@ -60,6 +64,8 @@ CREATE TABLE answers (
     labeler_name TEXT NOT NULL,
     created_at REAL NOT NULL,
     checksum INTEGER NOT NULL,
+    selection_name TEXT,
+    selection_score REAL,
     UNIQUE (run_id, iteration, segment_index)
 );
 CREATE TABLE labels (
@@ -96,6 +102,14 @@ CREATE VIEW label_rows AS
 """
 
 
+# From a schema version to the next, in one transaction; ADD COLUMN puts the columns where _SCHEMA has them (last).
+_MIGRATIONS: dict[int, tuple[str, ...]] = {
+    1: (
+        "ALTER TABLE answers ADD COLUMN selection_name TEXT",
+        "ALTER TABLE answers ADD COLUMN selection_score REAL",
+    ),
+}
+
 _ANSWER_EXISTS = "SELECT 1 FROM answers WHERE run_id=? AND iteration=? AND segment_index=?"
 
 
@@ -123,6 +137,8 @@ class StoredAnswer:
     :param correction: the answer
     :param labeler_name: who answered
     :param created_at: when it was stored (Unix time, seconds)
+    :param selection_name: what chose the segment (``Query.selection_name``); ``None`` where unknown
+    :param selection_score: its selection score (``Query.selection_score``); ``None`` where it had none
     """
 
     run_id: str
@@ -133,6 +149,8 @@ class StoredAnswer:
     correction: Correction
     labeler_name: str
     created_at: float
+    selection_name: str | None = None
+    selection_score: float | None = None
 
 
 @dataclass(frozen=True)
@@ -210,6 +228,14 @@ def _checksum(*values: Any) -> int:
     return crc
 
 
+def answer_checksum(values: Sequence[Any], selection_name: str | None, selection_score: float | None) -> int:
+    """The checksum of an ``answers`` row: its columns ``run_id`` ... ``created_at``, then the selection columns
+    when either is set (so that the rows of a version-1 store, which have none, keep their checksums)."""
+    if selection_name is None and selection_score is None:
+        return _checksum(*values)
+    return _checksum(*values, selection_name, selection_score)
+
+
 def _encode_observation(observation: np.ndarray) -> tuple[str, str, bytes]:
     array = np.ascontiguousarray(observation)
     if array.dtype.hasobject:
@@ -218,8 +244,10 @@ def _encode_observation(observation: np.ndarray) -> tuple[str, str, bytes]:
     return array.dtype.str, json.dumps(list(array.shape)), data
 
 
-def decode_answer(values: Sequence[Any]) -> StoredAnswer:
-    """The answer held by the columns ``run_id`` ... ``created_at`` of an ``answers`` row.
+def decode_answer(
+    values: Sequence[Any], selection_name: str | None = None, selection_score: float | None = None
+) -> StoredAnswer:
+    """The answer held by the columns ``run_id`` ... ``created_at`` and the selection columns of an ``answers`` row.
 
     :raises ValueError: when the columns do not decode (bad JSON, a length that is not a whole number of actions)
     """
@@ -234,6 +262,8 @@ def decode_answer(values: Sequence[Any]) -> StoredAnswer:
         correction=Correction(skipped=True) if status == "skipped" else Correction(actions),
         labeler_name=name,
         created_at=created,
+        selection_name=selection_name,
+        selection_score=None if selection_score is None else float(selection_score),
     )
 
 
@@ -322,7 +352,9 @@ class LabelStore:
             version = connection.execute("SELECT version FROM schema WHERE name=?", (SCHEMA_NAME,)).fetchone()
             if version is None:
                 raise self._corrupt("not a label store (no schema version)")
-            if version[0] != SCHEMA_VERSION:
+            if version[0] in _MIGRATIONS:
+                self._migrate(connection)
+            elif version[0] != SCHEMA_VERSION:
                 connection.close()
                 raise LabelStoreError(
                     f"{self.path}: label store schema version {version[0]}, this version of sb3-icopro reads {SCHEMA_VERSION}"
@@ -334,6 +366,33 @@ class LabelStore:
             connection.close()
             raise
         return connection
+
+    def _migrate(self, connection: sqlite3.Connection) -> None:
+        """Bring a store of an older schema version to :data:`SCHEMA_VERSION`, in one transaction."""
+        try:
+            connection.execute("BEGIN IMMEDIATE")
+            # Read again inside the transaction: another process may have migrated the file meanwhile.
+            version = connection.execute("SELECT version FROM schema WHERE name=?", (SCHEMA_NAME,)).fetchone()[0]
+            migrated_from = version
+            while version in _MIGRATIONS:
+                for statement in _MIGRATIONS[version]:
+                    connection.execute(statement)
+                version += 1
+                connection.execute("UPDATE schema SET version=? WHERE name=?", (version, SCHEMA_NAME))
+            connection.execute("COMMIT")
+        except sqlite3.OperationalError as error:
+            if connection.in_transaction:
+                connection.execute("ROLLBACK")
+            raise LabelStoreError(
+                f"{self.path}: this label store must be migrated to schema version {SCHEMA_VERSION} and could not be "
+                f"({error}); open it once where it can be written"
+            ) from error
+        if version != SCHEMA_VERSION:
+            raise LabelStoreError(
+                f"{self.path}: label store schema version {version}, this version of sb3-icopro reads {SCHEMA_VERSION}"
+            )
+        if migrated_from != version:
+            logger.info("%s: label store migrated from schema version %d to %d", self.path, migrated_from, version)
 
     def close(self) -> None:
         """Close the file (answers already recorded are on disk)."""
@@ -434,10 +493,13 @@ class LabelStore:
             labeler_name,
             now,
         )
+        # + 0.0 turns -0.0, which SQLite reads back as 0.0, into 0.0 before it is checksummed.
+        score = None if query.selection_score is None else float(query.selection_score) + 0.0
+        selection = (query.selection_name, score)
         answer_id = self._connection.execute(
             "INSERT INTO answers (run_id, iteration, segment_index, env_index, agent_actions, status, corrections, "
-            "labeler_name, created_at, checksum) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-            (*answer, _checksum(*answer)),
+            "labeler_name, created_at, checksum, selection_name, selection_score) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            (*answer, answer_checksum(answer, *selection), *selection),
         ).lastrowid
         if status == "skipped":
             return
@@ -476,14 +538,14 @@ class LabelStore:
 
     _ANSWER_COLUMNS = (
         "run_id, iteration, segment_index, env_index, agent_actions, status, corrections, labeler_name, created_at, "
-        "checksum, id"
+        "checksum, selection_name, selection_score, id"
     )
 
     def _answer_from_row(self, row: Sequence[Any]) -> StoredAnswer:
-        *values, checksum, answer_id = row
-        if _checksum(*values) != checksum:
+        *values, checksum, selection_name, selection_score, answer_id = row
+        if answer_checksum(values, selection_name, selection_score) != checksum:
             raise self._corrupt(f"answer {answer_id} (iteration {values[1]}, segment {values[2]}) fails its checksum")
-        return decode_answer(values)
+        return decode_answer(values, selection_name, selection_score)
 
     def answer(self, run_id: str, iteration: int, segment_index: int) -> StoredAnswer | None:
         """The stored answer to the query (``iteration``, ``segment_index``) of run ``run_id``, or ``None``."""
