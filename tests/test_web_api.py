@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import logging
 import os
@@ -135,6 +136,46 @@ def test_state_and_frames(served: Served) -> None:
     assert served.client.get(f"/api/frames/{batch['batch_id']}/4/5.png").status_code == 404
     assert served.client.get(f"/api/frames/{'0' * 32}/4/3.png").status_code == 404
     assert served.client.get(f"/api/frames/{batch['batch_id']}/x/3.png").status_code == 422
+
+
+def test_why_this_segment_is_in_the_state_the_answers_and_the_store(tmp_path: pathlib.Path) -> None:
+    """The selector's name and score reach the page's JSON (queue and history), the label store and a batch on disk."""
+    worker = LabelStoreWorker(tmp_path / "labels.sqlite", RUN_ID)
+    state = LabelingState(worker)
+    queries = [
+        dataclasses.replace(make_query(0), selection_name="uncertainty", selection_score=-0.0312),
+        dataclasses.replace(make_query(1), selection_name="uniform"),
+        dataclasses.replace(make_query(2), selection_name="td_error", selection_score=float("-inf")),
+        make_query(3),
+    ]
+    batch = PendingBatch.from_queries(queries, RUN_ID, N_ACTIONS)
+    expected = [{"name": "uncertainty", "score": -0.0312}, {"name": "uniform", "score": None}]
+    expected += [{"name": "td_error", "score": None}, None]  # JSON has no -inf
+    batch.save(tmp_path / "pending")
+    loaded = PendingBatch.load(tmp_path / "pending")
+    assert [(q.selection_name, q.selection_score) for q in loaded.queries] == [
+        (q.selection_name, q.selection_score) for q in queries
+    ]
+    state.publish(loaded)
+    server = BackgroundServer(create_app(state, "tok"), port=0).start()
+    try:
+        with httpx.Client(base_url=f"http://127.0.0.1:{server.port}", headers={TOKEN_HEADER: "tok"}) as client:
+            snapshot = client.get("/api/state").json()
+            assert [q["selection"] for q in snapshot["batch"]["queries"]] == expected
+            for segment in (0, 1):
+                assert client.post("/api/answers", json=answer(segment)).status_code == 200
+            history = client.get("/api/answers").json()["answers"]
+            assert [a["selection"] for a in history] == expected[1::-1]
+            assert "Why this segment" in client.get("/static/app.js").text
+            assert 'id="segment-why"' in client.get("/").text
+    finally:
+        server.stop()
+        worker.close()
+    with LabelStore(tmp_path / "labels.sqlite") as store:
+        assert [(a.selection_name, a.selection_score) for a in store.answers(RUN_ID)] == [
+            ("uncertainty", -0.0312),
+            ("uniform", None),
+        ]
 
 
 # ------------------------------------------------------------------------------------------------------ answers

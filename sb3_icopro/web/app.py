@@ -25,7 +25,7 @@ except ImportError as error:  # pragma: no cover - depends on the install
     raise ImportError("The web labeler needs FastAPI and uvicorn: pip install 'sb3-icopro[web]'") from error
 
 from sb3_icopro.labelers.base import Correction
-from sb3_icopro.web.state import LabelingState, SubmitError, answer_kind, labels_of
+from sb3_icopro.web.state import LabelingState, SubmitError, answer_kind, labels_of, selection_json
 
 TOKEN_HEADER = "X-Label-Token"
 MAX_BODY_BYTES = 64 * 1024
@@ -179,6 +179,7 @@ def create_app(state: LabelingState, token: str, max_body_bytes: int = MAX_BODY_
                     "n_labels": labels_of(answer.correction, len(answer.agent_actions)),
                     "labeler_name": answer.labeler_name,
                     "created_at": answer.created_at,
+                    "selection": selection_json(answer.selection_name, answer.selection_score),
                 }
                 for answer in reversed(stored)
             ],

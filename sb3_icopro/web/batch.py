@@ -3,7 +3,7 @@
 On disk a batch is a folder (``<run_dir>/pending``) that a standalone server or a restarted run can serve::
 
     batch.json          format, batch id, run id, iteration, action names, and per query its actions, rewards,
-                        buffer positions and observation layout
+                        buffer positions, observation layout and why it was chosen (selector name and score)
     observations.npz    the queried observations (numeric arrays, read back with allow_pickle=False)
     frames/<segment>_<step>.png
 
@@ -164,6 +164,8 @@ class PendingBatch:
                         "rewards": [float(reward) for reward in query.rewards],
                         "buffer_positions": [int(position) for position in query.buffer_positions],
                         "observation_keys": keys,
+                        "selection_name": query.selection_name,
+                        "selection_score": None if query.selection_score is None else float(query.selection_score),
                     }
                 )
             for array in arrays.values():
@@ -264,4 +266,7 @@ def _query_from_entry(meta: dict[str, Any], index: int, entry: dict[str, Any], a
         buffer_positions=np.array([int(position) for position in entry["buffer_positions"]], dtype=np.int64),
         env_index=int(entry["env_index"]),
         action_names=[str(name) for name in meta["action_names"]],
+        # Absent from batches written before query selection.
+        selection_name=None if entry.get("selection_name") is None else str(entry["selection_name"]),
+        selection_score=None if entry.get("selection_score") is None else float(entry["selection_score"]),
     )

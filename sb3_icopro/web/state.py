@@ -9,6 +9,7 @@ process serving the same run).
 from __future__ import annotations
 
 import logging
+import math
 import os
 import pathlib
 import threading
@@ -338,6 +339,7 @@ class LabelingState:
                         "actions": [int(action) for action in query.actions],
                         "rewards": [round(float(reward), 4) for reward in query.rewards],
                         "has_frames": batch.has_frames(query),
+                        "selection": selection_json(query.selection_name, query.selection_score),
                         "answer": None if answer is None else _answer_json(answer),
                     }
                 )
@@ -427,6 +429,13 @@ class LabelingState:
             f"Segment {segment_index} of iteration {iteration} was already answered ({_describe(stored.correction)}); "
             "a different answer cannot replace it",
         )
+
+
+def selection_json(name: str | None, score: float | None) -> dict[str, Any] | None:
+    """Why a segment was queried, for the page: ``{"name": ..., "score": ...}``, ``None`` when unknown."""
+    if name is None and score is None:
+        return None
+    return {"name": name, "score": None if score is None or not math.isfinite(score) else float(score)}
 
 
 def _answer_json(correction: Correction) -> dict[str, Any]:

@@ -282,6 +282,9 @@
     stopPlaying();
     $("segment-title").textContent =
       `Segment ${q.segment_index} · iteration ${q.iteration} · ${q.length} steps` + (q.env_index ? ` · env ${q.env_index}` : "");
+    const why = whyText(q.selection);
+    $("segment-why").textContent = why ? `Why this segment: ${why}` : "";
+    $("segment-why").hidden = !why;
     $("frame").hidden = !q.has_frames;
     $("no-frames").hidden = q.has_frames;
     const cards = [];
@@ -328,6 +331,18 @@
     $("filmstrip").replaceChildren(...cards);
     showFrame(Math.min(ui.frame, q.length - 1));
     renderAnswer();
+  }
+
+  // Why the agent asked about a segment: the query selector that chose it and its score, or a uniform draw.
+  function whyText(selection) {
+    if (!selection || !selection.name) return "";
+    if (selection.name === "uniform") return "drawn at random (uniform)";
+    const score = selection.score === null || selection.score === undefined ? "" : ` · score ${formatScore(selection.score)}`;
+    return `chosen by ${selection.name}${score}`;
+  }
+
+  function formatScore(value) {
+    return Math.abs(value) >= 1000 || (value !== 0 && Math.abs(value) < 0.001) ? value.toExponential(2) : value.toFixed(3);
   }
 
   function renderCards() {
@@ -566,7 +581,7 @@
       const rows = data.answers.map((a) => {
         const tr = document.createElement("tr");
         const cells = [a.iteration, a.segment_index, a.answer.replace("_", " "), a.n_labels, a.labeler_name,
-          new Date(a.created_at * 1000).toLocaleTimeString()];
+          whyText(a.selection) || "–", new Date(a.created_at * 1000).toLocaleTimeString()];
         for (const value of cells) {
           const td = document.createElement("td");
           td.textContent = String(value);
