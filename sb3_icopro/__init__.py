@@ -3,6 +3,14 @@
 import os
 
 from sb3_icopro.common.labeled_buffer import LabeledBuffer
+from sb3_icopro.common.query_selection import (
+    DisagreementSelector,
+    MixtureSelector,
+    NoveltySelector,
+    QuerySelector,
+    TDErrorSelector,
+    UncertaintySelector,
+)
 from sb3_icopro.dqfd import DQfD
 from sb3_icopro.icopro import ICoPro
 from sb3_icopro.labelers import Correction, Labeler, LabelerCallback, OracleLabeler, Query
@@ -17,11 +25,17 @@ __all__ = [
     "RLIF",
     "Correction",
     "DQfD",
+    "DisagreementSelector",
     "ICoPro",
     "LabeledBuffer",
     "Labeler",
     "LabelerCallback",
+    "MixtureSelector",
+    "NoveltySelector",
     "OracleLabeler",
     "Query",
+    "QuerySelector",
+    "TDErrorSelector",
+    "UncertaintySelector",
     "__version__",
 ]

@@ -219,8 +219,12 @@ def test_selection_is_logged_and_carried_on_the_queries(recording_logger):
         assert (query.selection_score is None) == (query.selection_name == "uniform")
         assert query.selection_score is None or query.selection_score <= 0.0  # minus a Q-gap
     labeler = ScriptedLabeler(first_state_correction(0))
-    make_model_with("uniform", labeler).learn(200)
+    uniform = make_model_with("uniform", labeler)
+    uniform.set_logger(logger)
+    uniform.learn(200)
     assert {(q.selection_name, q.selection_score) for q in labeler.seen} == {("uniform", None)}
+    assert writer.records[-1]["queries/chosen_uniformly"] == 4 and writer.records[-1]["queries/candidates"] >= 4
+    assert "queries/score_chosen_mean" not in writer.records[-1]
 
 
 def make_model_with(selection, labeler, cls=ICoPro, env=None, **kwargs):
@@ -319,7 +323,9 @@ class LegacyDraw:
         )
         n_queries = min(self.queries_per_iteration, len(segments))
         chosen = np.sort(np.random.choice(len(segments), size=n_queries, replace=False))
-        return SegmentSelection(chosen, [segments[i] for i in chosen], ["uniform"] * n_queries, [None] * n_queries)
+        return SegmentSelection(
+            chosen, [segments[i] for i in chosen], ["uniform"] * n_queries, [None] * n_queries, len(segments)
+        )
 
 
 class LegacyPVP(LegacyDraw, PVP):
@@ -342,3 +348,17 @@ def test_uniform_selection_draws_what_the_old_code_drew(cls, legacy):
     assert keys == legacy_keys and len(keys) > 6
     for name, tensor in parameters.items():
         assert th.equal(tensor, legacy_parameters[name]), name
+
+
+def test_selectors_score_dict_observations():
+    from stable_baselines3.common.envs import SimpleMultiObsEnv
+
+    params = {**SMALL_ICOPRO, "n_steps": 1, "steps_per_iteration": 50, "queries_per_iteration": 0}
+    model = ICoPro("MultiInputPolicy", SimpleMultiObsEnv(random_start=True), seed=0, **params)
+    model.learn(50)
+    segments = model.candidate_segments()
+    observations = {key: value[[0, 1], 0] for key, value in model.replay_buffer.observations.items()}
+    model.labeled_buffer.add(observations, np.zeros(2, np.int64))
+    for selector in (UncertaintySelector(), DisagreementSelector(), TDErrorSelector(), NoveltySelector()):
+        scores = selector.score(model, segments)
+        assert scores.shape == (len(segments),) and np.isfinite(scores).all(), selector.name

@@ -266,6 +266,7 @@ class SegmentSelection:
     :param segments: the chosen segments, in that order
     :param names: per chosen segment, what chose it: the selector's name, or ``"uniform"`` for a uniform draw
     :param scores: per chosen segment, its score when it was chosen for it, ``None`` when drawn uniformly
+    :param n_candidates: how many segments it was chosen from
     :param candidate_scores: (n_candidates,) every candidate's score; ``None`` when nothing was scored
     """
 
@@ -273,6 +274,7 @@ class SegmentSelection:
     segments: list[Segment]
     names: list[str]
     scores: list[float | None]
+    n_candidates: int
     candidate_scores: np.ndarray | None = None
 
     @property
@@ -293,7 +295,7 @@ class SegmentSelection:
         """What is logged each iteration under ``queries/``."""
         by_score = [score for score in self.scores if score is not None]
         values = {
-            "queries/candidates": float(len(self.candidate_scores)) if self.candidate_scores is not None else math.nan,
+            "queries/candidates": float(self.n_candidates),
             "queries/chosen_by_score": float(len(by_score)),
             "queries/chosen_uniformly": float(len(self.scores) - len(by_score)),
         }
@@ -303,7 +305,7 @@ class SegmentSelection:
         if by_score:
             values["queries/score_chosen_mean"] = float(np.mean(by_score))
             values["queries/score_chosen_min"] = float(np.min(by_score))
-        return {key: value for key, value in values.items() if not math.isnan(value)}
+        return values
 
 
 def select_segments(
@@ -320,7 +322,7 @@ def select_segments(
         raise ValueError(f"Cannot choose {n_queries} of {n_candidates} segments")
     if isinstance(selector, UniformSelector):
         chosen = np.sort(np.random.choice(n_candidates, size=n_queries, replace=False))
-        return SegmentSelection(chosen, [segments[i] for i in chosen], [UNIFORM] * n_queries, [None] * n_queries)
+        return SegmentSelection(chosen, [segments[i] for i in chosen], [UNIFORM] * n_queries, [None] * n_queries, n_candidates)
     n_uniform = selector.n_uniform(n_queries) if isinstance(selector, MixtureSelector) else 0
     scores = np.asarray(selector.score(model, segments), dtype=np.float64)
     if scores.shape != (n_candidates,) or np.isnan(scores).any() or np.isposinf(scores).any():
@@ -340,6 +342,7 @@ def select_segments(
         [segments[i] for i in chosen],
         [picked[int(i)][0] for i in chosen],
         [picked[int(i)][1] for i in chosen],
+        n_candidates,
         candidate_scores=scores,
     )
 
