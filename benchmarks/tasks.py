@@ -19,6 +19,14 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from sb3_icopro import PVP, RLIF, DQfD, ICoPro
 from sb3_icopro.common.policies import DUELING_POLICY_ALIASES
+from sb3_icopro.common.query_selection import (
+    DisagreementSelector,
+    MixtureSelector,
+    NoveltySelector,
+    QuerySelector,
+    TDErrorSelector,
+    UncertaintySelector,
+)
 from sb3_icopro.common.torch_layers import SmallAtariCNN
 from sb3_icopro.experts import CartPoleExpert, ScriptedExpert
 from sb3_icopro.labelers import Labeler, OracleLabeler
@@ -226,6 +234,17 @@ class Algo:
     uses_labels: bool = True
 
 
+# Query selection (docs/icopro.md, "Query selection"): a quarter of each iteration's queries stays uniform, so that
+# the scores pick most segments (7 of 10 on CartPole, 22 of 30 on highway-fast-20k) and no part of the state space
+# goes unqueried for long when the scores are wrong, as they are early on with an untrained network.
+SELECTION_UNIFORM_SHARE = 0.25
+SELECTION_VARIANTS: dict[str, QuerySelector] = {
+    "uncertainty": UncertaintySelector(),
+    "disagreement": DisagreementSelector(),
+    "td-error": TDErrorSelector(),
+    "novelty": NoveltySelector(),
+}
+
 ALGOS: dict[str, Algo] = {
     "icopro": Algo(ICoPro),
     "icopro-no-finetune": Algo(ICoPro, {"use_finetune": False}),
@@ -240,6 +259,11 @@ ALGOS: dict[str, Algo] = {
     "icopro-mlp-64": Algo(ICoPro, {"policy": "MlpPolicy"}),
     # Corrections get half the label losses' weight, however many "all good" labels there are.
     "icopro-balanced": Algo(ICoPro, {"correction_share": 0.5}),
+    # ICoPro with the task's settings, its queries chosen by a selector's score (and a uniform share): issue 14.
+    **{
+        f"icopro-{name}": Algo(ICoPro, {"query_selection": MixtureSelector(selector, SELECTION_UNIFORM_SHARE)})
+        for name, selector in SELECTION_VARIANTS.items()
+    },
     "dqfd": Algo(DQfD),
     "pvp": Algo(PVP),
     "rlif": Algo(RLIF, {"n_steps": 1}),

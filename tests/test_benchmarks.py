@@ -156,3 +156,81 @@ def test_gpu_script_runs_on_a_cpu_with_a_tiny_budget(tmp_path):
     assert report["icopro"]["iterations"] >= 1 and report["icopro"]["gradient_steps"] > 0
     assert report["icopro"]["hyperparameters"]["steps_per_iteration"] == 100
     assert report["dqn"]["hyperparameters"]["learning_starts"] == 50
+
+
+def _synthetic_rows() -> list[dict[str, object]]:
+    """CartPole-like runs: the labeler scores 500 (target 450); icopro reaches it at 300 labels (seed 0) and 400
+    (seed 1), icopro-uncertainty at 100 and 200, icopro-novelty never (its last row: 350 labels)."""
+    curves = {
+        ("icopro", 0): [(1000, 100, 50.0), (2000, 300, 460.0), (3000, 400, 500.0)],
+        ("icopro", 1): [(1000, 100, 60.0), (2000, 300, 300.0), (3000, 400, 480.0)],
+        ("icopro-uncertainty", 0): [(1000, 100, 470.0), (2000, 300, 490.0), (3000, 400, 500.0)],
+        ("icopro-uncertainty", 1): [(1000, 100, 200.0), (2000, 200, 455.0), (3000, 300, 500.0)],
+        ("icopro-novelty", 0): [(1000, 100, 50.0), (2000, 200, 100.0), (3000, 350, 200.0)],
+        ("icopro-novelty", 1): [(1000, 100, 50.0), (2000, 200, 100.0), (3000, 350, 449.9)],
+        ("labeler", 0): [(1000, 0, 500.0), (2000, 0, 500.0), (3000, 0, 500.0)],
+        ("dqn", 0): [(1000, 0, 10.0), (2000, 0, 20.0), (3000, 0, 500.0)],
+    }
+    rows = []
+    for (algo, seed), points in curves.items():
+        for env_steps, labels, true_return in points:
+            values = dict(task="cartpole-zero", algo=algo, labeler="expert", budget=500, seed=seed, env_steps=env_steps)
+            values.update(labels_used=labels, corrections=labels // 2, true_return=true_return, true_return_std=1.0)
+            values.update(proxy_return=0.0, wall_seconds=1.0, peak_memory_mb=300.0, commit="abc")
+            rows.append(values)
+    return rows
+
+
+def test_labels_to_target_on_a_synthetic_csv(tmp_path):
+    import labels_to_target as ltt
+
+    out = tmp_path / "selection.csv"
+    with open(out, "w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=FIELDS)
+        writer.writeheader()
+        writer.writerows(_synthetic_rows())
+    frame = ltt.load([out])
+    scores = ltt.reference_scores(frame, {})
+    assert scores.to_dict("records") == [
+        {"task": "cartpole-zero", "labeler": "expert", "score": 500.0, "source": "expert labeler rows"}
+    ]
+    runs = ltt.labels_to_target(frame, scores).set_index(["algo", "seed"])
+    assert set(runs.index.get_level_values("algo")) == {"icopro", "icopro-uncertainty", "icopro-novelty"}
+    assert runs.loc[("icopro", 0), "labels_to_target"] == 300 and runs.loc[("icopro", 1), "labels_to_target"] == 400
+    assert runs.loc[("icopro-uncertainty", 0), "steps_to_target"] == 1000
+    assert not runs.loc[("icopro-novelty", 1), "reached"] and runs.loc[("icopro-novelty", 1), "labels_bound"] == 350
+    table = ltt.summary(ltt.labels_to_target(frame, scores)).set_index("algo")
+    assert table.loc["icopro-uncertainty", "saving"] == 1 - 150 / 350 and table.loc["icopro-uncertainty", "saving_exact"]
+    assert table.loc["icopro-uncertainty", "return_not_lower"] and not table.loc["icopro-novelty", "return_not_lower"]
+    assert table.loc["icopro-novelty", "censored"] and not table.loc["icopro-novelty", "saving_exact"]
+
+    # With a target the expert's JSON score sets (no labeler rows), and through the command line.
+    assert ltt.reference_scores(frame[frame["algo"] != "labeler"], {"cartpole-zero": 400.0})["score"].tolist() == [400.0]
+    figures = tmp_path / "figures"
+    text = run(
+        str(BENCHMARKS / "labels_to_target.py"), str(out), "--table", "--out", str(figures), "--runs", str(tmp_path / "r.csv")
+    )
+    assert (figures / "labels_to_target_cartpole-zero.png").stat().st_size > 10_000
+    assert "Target: 90% of 500.0 (expert labeler rows) = 450.0." in text
+    assert "| icopro-uncertainty | 2/2 | 150 +- " in text and "| +57% | 500.0 +- 0.0 | 2 |" in text
+    assert "| icopro-novelty | 0/2 | >= 350 +- 0 | +0% (censored) |" in text
+    assert "- icopro-uncertainty (expert): does not meet the goal: >= 30% fewer labels than icopro without a lower " in text
+    assert "on 1 of 1 tasks: cartpole-zero" in text
+    assert len(list(csv.DictReader((tmp_path / "r.csv").read_text().splitlines()))) == 6
+
+
+def test_selection_variants_are_icopro_with_a_uniform_share():
+    from tasks import ALGOS, SELECTION_UNIFORM_SHARE
+
+    from sb3_icopro.common.query_selection import MixtureSelector
+
+    names = ["icopro-uncertainty", "icopro-disagreement", "icopro-td-error", "icopro-novelty"]
+    for name in names:
+        selection = ALGOS[name].kwargs["query_selection"]
+        assert isinstance(selection, MixtureSelector) and selection.uniform_share == SELECTION_UNIFORM_SHARE == 0.25
+    assert [ALGOS[name].kwargs["query_selection"].selector.name for name in names] == [
+        "uncertainty",
+        "disagreement",
+        "td_error",
+        "novelty",
+    ]
