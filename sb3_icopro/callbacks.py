@@ -1,8 +1,10 @@
 """The true return beside the proxy return, in training logs and in evaluations.
 
 :class:`~sb3_icopro.envs.ProxyRewardWrapper` puts both returns in ``info`` when an episode ends; these read them
-there, so they work whatever the Monitor sits above or below (SB3's ``rollout/ep_rew_mean`` is the proxy return
-when the Monitor wraps the proxy, the raw score for Atari where it sits below the preprocessing).
+there, so they work whatever the Monitor sits above or below. What SB3's own ``rollout/ep_rew_mean`` and
+``eval/mean_reward`` mean depends on that Monitor: the true return with :class:`~sb3_icopro.envs.TrueRewardMonitor`
+(which ``sb3_icopro.train`` uses) and for Atari, where SB3's Monitor sits below the preprocessing; the proxy return
+where SB3's Monitor wraps the proxy.
 """
 
 from __future__ import annotations
@@ -17,7 +19,9 @@ import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.type_aliases import GymEnv
+from stable_baselines3.common.vec_env import VecMonitor, is_vecenv_wrapped
 
 from sb3_icopro.envs.proxy import PROXY_EPISODE_RETURN_KEY, TRUE_EPISODE_RETURN_KEY
 
@@ -117,40 +121,63 @@ def evaluate_true_reward(
 
 
 class TrueRewardEvalCallback(EvalCallback):
-    """SB3's ``EvalCallback`` that also logs ``eval/mean_true_reward`` and ``eval/mean_proxy_reward``.
+    """SB3's ``EvalCallback`` judged on the true return, with the proxy return recorded beside it.
 
-    The best model is still chosen on ``eval/mean_reward``, as SB3 does. With ``log_path``, the true returns of
-    each evaluation are saved to ``evaluations_true_reward.npz`` (``timesteps``, ``results``) beside SB3's
-    ``evaluations.npz``. Takes ``EvalCallback``'s arguments.
+    SB3 takes an evaluation episode's return from the eval env's Monitor: with
+    :class:`~sb3_icopro.envs.TrueRewardMonitor` (what ``sb3_icopro.train`` builds) it is the true return, so
+    ``eval/mean_reward``, ``best_mean_reward``, ``last_mean_reward``, ``best_model.zip`` and the ``results`` of
+    ``evaluations.npz`` are all true returns. This callback checks that they are: an eval env with a
+    :class:`~sb3_icopro.envs.ProxyRewardWrapper` whose Monitor counts another return (SB3's Monitor above the proxy)
+    or that has no Monitor raises a ``ValueError`` at the first episode, before a best model is chosen on the proxy.
+
+    Beside SB3's keys it logs ``eval/mean_true_reward``, ``eval/std_true_reward`` and ``eval/mean_proxy_reward``,
+    and adds ``proxy_results`` ((n_evaluations, n_eval_episodes) proxy returns) to ``evaluations.npz``. Takes
+    ``EvalCallback``'s arguments.
     """
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self._returns = _EpisodeReturns()
+        self._monitored = True
         self.last_mean_true_reward = math.nan
-        self.evaluations_true_results: list[list[float]] = []
-        self.evaluations_true_timesteps: list[int] = []
+        self.last_mean_proxy_reward = math.nan
+        self.evaluations_proxy_results: list[list[float]] = []
+
+    def _init_callback(self) -> None:
+        super()._init_callback()
+        # The test evaluate_policy makes to take episode returns from a Monitor rather than summing the rewards.
+        self._monitored = is_vecenv_wrapped(self.eval_env, VecMonitor) or self.eval_env.env_is_wrapped(Monitor)[0]
 
     def _on_step(self) -> bool:
         evaluating = self.eval_freq > 0 and self.n_calls % self.eval_freq == 0
         if evaluating:
             self._returns = _EpisodeReturns()
         keep_training = super()._on_step()
-        if evaluating and self._returns.true_returns:
-            self.evaluations_true_results.append(self._returns.true_returns)
-            self.evaluations_true_timesteps.append(self.num_timesteps)
-            if self.log_path is not None:
-                np.savez(
-                    f"{self.log_path}_true_reward",
-                    timesteps=self.evaluations_true_timesteps,
-                    results=np.array(self.evaluations_true_results),
-                )
+        if evaluating and self._returns.proxy_returns:
+            self.last_mean_proxy_reward = float(np.mean(self._returns.proxy_returns))
             if self.verbose >= 1:
-                print(f"Eval num_timesteps={self.num_timesteps}, true episode_reward={self.last_mean_true_reward:.2f}")
+                print(f"Eval num_timesteps={self.num_timesteps}, proxy episode_reward={self.last_mean_proxy_reward:.2f}")
+            if self.log_path is not None:
+                self._save_proxy_results(self._returns.proxy_returns)
         return keep_training
+
+    def _save_proxy_results(self, proxy_returns: list[float]) -> None:
+        """Add this evaluation's proxy returns to the ``evaluations.npz`` SB3 has just written."""
+        if len(self.evaluations_proxy_results) != len(self.evaluations_results) - 1:
+            return  # an earlier evaluation had none: rows would not line up with SB3's
+        if len(proxy_returns) != len(self.evaluations_results[-1]):
+            return
+        self.evaluations_proxy_results.append(proxy_returns)
+        assert self.log_path is not None
+        with np.load(f"{self.log_path}.npz") as saved:
+            arrays = dict(saved)
+        np.savez(self.log_path, **arrays, proxy_results=np.array(self.evaluations_proxy_results))
 
     def _log_success_callback(self, locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
         super()._log_success_callback(locals_, globals_)
+        info: Mapping[str, Any] = locals_["info"]
+        if locals_["done"] and TRUE_EPISODE_RETURN_KEY in info:
+            self._check_counts_true_return(info)
         n_true, n_proxy = len(self._returns.true_returns), len(self._returns.proxy_returns)
         self._returns(locals_, globals_)
         # Recorded as episodes come in: EvalCallback dumps the logs before _on_step returns.
@@ -160,3 +187,22 @@ class TrueRewardEvalCallback(EvalCallback):
             self.logger.record("eval/std_true_reward", float(np.std(self._returns.true_returns)))
         if len(self._returns.proxy_returns) > n_proxy:
             self.logger.record("eval/mean_proxy_reward", float(np.mean(self._returns.proxy_returns)))
+
+    def _check_counts_true_return(self, info: Mapping[str, Any]) -> None:
+        """Raise unless SB3 will count this episode's true return (what the Monitor put in ``info["episode"]``)."""
+        true_return = float(info[TRUE_EPISODE_RETURN_KEY])
+        fix = (
+            "SB3 would choose the best model (and rl-zoo3 score a trial) on the proxy. Wrap each evaluation env in "
+            "sb3_icopro.envs.TrueRewardMonitor instead of SB3's Monitor, e.g. build it with SB3's make_vec_env inside "
+            "`with sb3_icopro.envs.true_reward_monitors():`"
+        )
+        if not self._monitored:
+            raise ValueError(f"The evaluation env has no Monitor, so SB3 sums the rewards it returns (the proxy): {fix}")
+        if "episode" not in info:
+            return  # the Monitor's episode goes on (e.g. Atari's life loss above it): SB3 counts nothing yet
+        counted = float(info["episode"]["r"])
+        if not math.isclose(counted, true_return, rel_tol=1e-6, abs_tol=1e-5):
+            raise ValueError(
+                f"The evaluation env's Monitor counts an episode return of {counted} where the true return is "
+                f"{true_return}: {fix}"
+            )

@@ -70,7 +70,10 @@ def test_train_saves_labels_checkpoints_and_true_reward_logs(trained):
     checkpoint = run / "rl_model_400_steps.zip"
     assert "labeled_buffer.npz" in zipfile.ZipFile(checkpoint).namelist()
     assert 0 < len(labels_of(checkpoint)[1]) < len(actions)
-    assert np.load(run / "evaluations_true_reward.npz")["results"].shape == (2, 2)
+    # Evaluations (what best_model.zip and all_plots go by) are true returns, CartPole's episode lengths; proxy: 0.
+    evaluations = np.load(run / "evaluations.npz")
+    assert evaluations["results"].shape == (2, 2) and np.array_equal(evaluations["results"], evaluations["ep_lengths"])
+    assert np.array_equal(evaluations["proxy_results"], np.zeros((2, 2)))
     (events,) = (trained / "tb").rglob("events.out.tfevents.*")
     tags = EventAccumulator(str(events)).Reload().Tags()["scalars"]
     assert {"rollout/ep_true_rew_mean", "rollout/ep_rew_mean", "eval/mean_true_reward", "labels/total"} <= set(tags)

@@ -7,15 +7,20 @@ import numpy as np
 import pytest
 from stable_baselines3 import A2C, DQN
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.monitor import load_results
+from stable_baselines3.common.vec_env import DummyVecEnv
 
 import sb3_icopro.envs  # noqa: F401  (registers the ids)
 from sb3_icopro.callbacks import TrueRewardEvalCallback, TrueRewardLoggerCallback, evaluate_true_reward
 from sb3_icopro.envs import (
     PROXY_EPISODE_RETURN_KEY,
+    PROXY_RETURN_KEY,
     TRUE_EPISODE_RETURN_KEY,
     TRUE_REWARD_KEY,
     ProxyRewardWrapper,
+    TrueRewardMonitor,
     sign_reward,
+    true_reward_monitors,
 )
 from sb3_icopro.envs.highway import HIGHWAY_REWARDS, TRUE_REWARD_PRESET, LinearReward, make_highway_env, reward_features
 from sb3_icopro.experts import CartPoleExpert
@@ -84,17 +89,74 @@ def test_true_returns_logged_by_on_policy_algorithms(recording_logger):
     assert writer.values("rollout/ep_true_rew_mean") == pytest.approx(writer.values("rollout/ep_len_mean"))
 
 
+def test_true_reward_monitor_counts_the_true_return(tmp_path):
+    env = TrueRewardMonitor(gym.make(CARTPOLE), filename=str(tmp_path / "0"))
+    env.reset(seed=0)
+    rewards, done, info = [], False, {}
+    while not done:
+        _, reward, terminated, truncated, info = env.step(0)
+        rewards.append(reward)
+        done = terminated or truncated
+    env.close()
+    # The agent still gets the proxy; the episode's record is the true return (CartPole: its length).
+    assert set(rewards) == {0.0}
+    assert info["episode"]["r"] == info["episode"]["l"] == len(rewards) and info["episode"][PROXY_RETURN_KEY] == 0.0
+    assert env.get_episode_rewards() == [len(rewards)]
+    (row,) = load_results(str(tmp_path)).to_dict("records")
+    assert row["r"] == row["l"] == len(rewards) and row[PROXY_RETURN_KEY] == 0.0
+
+
+def test_true_reward_monitor_without_a_proxy_below_counts_the_reward(tmp_path):
+    env = TrueRewardMonitor(_Counting(), filename=str(tmp_path / "0"))
+    env.reset()
+    for _ in range(4):
+        _, _, _, _, info = env.step(0)
+    assert info["episode"]["r"] == 1 + 2 + 3 + 4 and PROXY_RETURN_KEY not in info["episode"]
+    env.close()
+    assert np.isnan(load_results(str(tmp_path))[PROXY_RETURN_KEY][0])
+
+
+def test_true_reward_monitors_replace_the_monitor_of_make_vec_env(tmp_path):
+    with true_reward_monitors():
+        env = make_vec_env(CARTPOLE, n_envs=2, seed=0, monitor_dir=str(tmp_path))
+    assert all(env.env_is_wrapped(TrueRewardMonitor))
+    assert not any(make_vec_env(CARTPOLE, n_envs=1).env_is_wrapped(TrueRewardMonitor))  # SB3's own again after
+    env.reset()
+    for _ in range(60):
+        env.step(np.zeros(2, dtype=np.int64))
+    env.close()
+    frame = load_results(str(tmp_path))
+    assert len(frame) > 2 and (frame["r"] == frame["l"]).all() and (frame[PROXY_RETURN_KEY] == 0).all()
+
+
 def test_evaluation_reports_true_reward(recording_logger, tmp_path):
     logger, writer = recording_logger
-    eval_env = make_vec_env(CARTPOLE, n_envs=1, seed=1)
+    with true_reward_monitors():
+        eval_env = make_vec_env(CARTPOLE, n_envs=1, seed=1)
     callback = TrueRewardEvalCallback(eval_env, n_eval_episodes=3, eval_freq=100, log_path=str(tmp_path), verbose=0)
     model = DQN("MlpPolicy", make_vec_env(CARTPOLE, seed=0), learning_starts=10_000, seed=0)
     model.set_logger(logger)
     model.learn(200, callback=callback)
-    assert writer.values("eval/mean_reward") == [0.0, 0.0]
-    assert writer.values("eval/mean_true_reward") == pytest.approx(writer.values("eval/mean_ep_length"))
-    saved = np.load(tmp_path / "evaluations_true_reward.npz")
-    assert saved["results"].shape == (2, 3) and list(saved["timesteps"]) == [100, 200]
+    # SB3's own keys are the true return (CartPole: the episode length); the proxy (0) is beside it.
+    assert writer.values("eval/mean_reward") == pytest.approx(writer.values("eval/mean_ep_length"))
+    assert writer.values("eval/mean_true_reward") == writer.values("eval/mean_reward")
+    assert writer.values("eval/mean_proxy_reward") == [0.0, 0.0]
+    assert callback.best_mean_reward == max(writer.values("eval/mean_reward")) > 0
+    saved = np.load(tmp_path / "evaluations.npz")
+    assert list(saved["timesteps"]) == [100, 200]
+    assert np.array_equal(saved["results"], saved["ep_lengths"]) and saved["results"].shape == (2, 3)
+    assert np.array_equal(saved["proxy_results"], np.zeros((2, 3)))
+
+
+@pytest.mark.parametrize("monitored", [True, False])
+def test_evaluation_refuses_an_env_that_counts_the_proxy(monitored):
+    # SB3's Monitor above the proxy counts the proxy return; without a Monitor, evaluate_policy sums the proxy.
+    eval_env = make_vec_env(CARTPOLE, n_envs=1, seed=1) if monitored else DummyVecEnv([lambda: gym.make(CARTPOLE)])
+    callback = TrueRewardEvalCallback(eval_env, n_eval_episodes=1, eval_freq=50, verbose=0, warn=False)
+    model = DQN("MlpPolicy", make_vec_env(CARTPOLE, seed=0), learning_starts=10_000, seed=0)
+    with pytest.raises(ValueError, match="TrueRewardMonitor"):
+        model.learn(50, callback=callback)
+    assert callback.best_mean_reward == -np.inf  # refused before choosing a best model
 
 
 def test_evaluate_true_reward_helper():

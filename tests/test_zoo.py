@@ -6,20 +6,25 @@ import argparse
 import collections
 import pathlib
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import rl_zoo3.exp_manager
 import rl_zoo3.train
 import rl_zoo3.utils
+import torch as th
 import yaml
+from stable_baselines3 import DQN
 from stable_baselines3.common.atari_wrappers import EpisodicLifeEnv
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.monitor import load_results
 
 import sb3_icopro.envs  # noqa: F401  (registers the ids)
 from sb3_icopro import ICoPro, LabelerCallback, OracleLabeler
 from sb3_icopro.callbacks import TrueRewardEvalCallback, TrueRewardLoggerCallback
 from sb3_icopro.common.frame_buffer import FrameStackReplayBuffer
 from sb3_icopro.common.torch_layers import SmallAtariCNN
-from sb3_icopro.envs import TRUE_REWARD_KEY
+from sb3_icopro.envs import PROXY_RETURN_KEY, TRUE_REWARD_KEY, ProxyRewardWrapper, TrueRewardMonitor
 from sb3_icopro.experts import CartPoleExpert
 from sb3_icopro.labelers import Labeler
 from sb3_icopro.zoo import ALGOS, acting_class, build_from_spec, import_object, load_for_acting, register_algos
@@ -186,7 +191,89 @@ def test_evaluation_callback_reports_true_reward(tmp_path):
     manager = _manager(tmp_path, CARTPOLE)
     manager.eval_freq = 100
     manager.setup_experiment()
-    assert any(type(c) is TrueRewardEvalCallback for c in manager.callbacks)
+    (evaluation,) = [c for c in manager.callbacks if type(c) is TrueRewardEvalCallback]
+    assert all(evaluation.eval_env.env_is_wrapped(TrueRewardMonitor))
+
+
+@pytest.mark.parametrize("vec_env", ["dummy", "subproc"])
+def test_every_env_is_monitored_on_the_true_return(tmp_path, vec_env):
+    """The Monitor files rl-zoo3 writes (what plot_train reads) hold the true return, the proxy beside it."""
+    manager = ICoProExperimentManager(
+        argparse.Namespace(), "icopro", CARTPOLE, str(tmp_path), eval_freq=-1, vec_env_type=vec_env, seed=0, verbose=0
+    )
+    manager.setup_experiment()
+    env = manager.create_envs(2)
+    assert all(env.env_is_wrapped(TrueRewardMonitor))
+    env.reset()
+    for _ in range(60):
+        env.step(np.zeros(2, dtype=np.int64))
+    env.close()
+    frame = load_results(manager.save_path)
+    assert len(frame) > 2 and (frame["r"] == frame["l"]).all() and (frame[PROXY_RETURN_KEY] == 0).all()
+
+
+# --------------------------------------------------------------------------------- model selection, true reward
+class FiveSteps(gym.Env):
+    """Episodes of 5 steps; action 0 earns a true reward of 1, action 1 none."""
+
+    observation_space = gym.spaces.Box(0, 1, (1,))
+    action_space = gym.spaces.Discrete(2)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        self.t = 0
+        return np.zeros(1, dtype=np.float32), {}
+
+    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
+        self.t += 1
+        return np.zeros(1, dtype=np.float32), float(action == 0), False, self.t >= 5, {}
+
+
+def anti_proxy_env() -> gym.Env:
+    """:class:`FiveSteps` whose proxy is the opposite of its true reward: action 1 earns the proxy."""
+    return ProxyRewardWrapper(FiveSteps(), lambda obs, action, true_reward, *_: 1.0 - true_reward)
+
+
+ANTI_PROXY = "sb3_icopro_tests/AntiProxy-v0"
+if ANTI_PROXY not in gym.registry:
+    gym.register(ANTI_PROXY, entry_point=anti_proxy_env)
+
+
+class ActThisWay(BaseCallback):
+    """Makes a DQN choose ``actions[i]`` everywhere from call ``steps[i]`` on (zero weights, a biased last layer)."""
+
+    def __init__(self, steps: list[int], actions: list[int]) -> None:
+        super().__init__()
+        self.plan = dict(zip(steps, actions, strict=True))
+
+    def _on_step(self) -> bool:
+        if self.n_calls in self.plan:
+            last = self.model.q_net.q_net[-1]
+            with th.no_grad():
+                last.weight.zero_()
+                last.bias.copy_(th.eye(2)[self.plan[self.n_calls]])
+        return True
+
+
+def test_best_model_is_chosen_on_the_true_return(tmp_path):
+    """First evaluation: the proxy's favourite (true 0, proxy 5); second: the true reward's (true 5, proxy 0)."""
+    config = tmp_path / "dqn.yml"
+    entry = {"n_timesteps": 200, "policy": "MlpPolicy", "learning_starts": 10**6, "buffer_size": 1000}
+    config.write_text(yaml.dump({ANTI_PROXY: entry}))
+    manager = ICoProExperimentManager(
+        argparse.Namespace(), "dqn", ANTI_PROXY, str(tmp_path), eval_freq=100, n_eval_episodes=2, config=str(config), seed=0
+    )
+    manager.log_interval = -1  # the command line's default
+    model, _ = manager.setup_experiment()
+    manager.callbacks.insert(0, ActThisWay(steps=[100, 200], actions=[1, 0]))  # before the evaluation, same step
+    manager.learn(model)
+    (evaluation,) = [c for c in manager.callbacks if isinstance(c, TrueRewardEvalCallback)]
+    saved = np.load(pathlib.Path(manager.save_path) / "evaluations.npz")
+    assert saved["results"].tolist() == [[0.0, 0.0], [5.0, 5.0]]
+    assert saved["proxy_results"].tolist() == [[5.0, 5.0], [0.0, 0.0]]
+    assert evaluation.best_mean_reward == 5.0
+    best = DQN.load(pathlib.Path(manager.save_path) / "best_model.zip")
+    assert best.predict(np.zeros(1, dtype=np.float32), deterministic=True)[0] == 0  # SB3's Monitor would pick action 1
 
 
 # ------------------------------------------------------------------------------------------- every config entry

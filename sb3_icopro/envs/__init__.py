@@ -3,6 +3,7 @@
 from sb3_icopro.envs.atari import AtariProxyWrapper, make_atari_env, make_atari_vec_env
 from sb3_icopro.envs.cartpole import make_cartpole_zero_proxy
 from sb3_icopro.envs.highway import HIGHWAY_REWARDS, TRUE_REWARD_PRESET, LinearReward, make_highway_env
+from sb3_icopro.envs.monitor import PROXY_RETURN_KEY, TrueRewardMonitor, true_reward_monitors
 from sb3_icopro.envs.proxy import (
     PROXY_EPISODE_RETURN_KEY,
     TRUE_EPISODE_RETURN_KEY,
@@ -19,17 +20,20 @@ __all__ = [
     "ENV_IDS",
     "HIGHWAY_REWARDS",
     "PROXY_EPISODE_RETURN_KEY",
+    "PROXY_RETURN_KEY",
     "TRUE_EPISODE_RETURN_KEY",
     "TRUE_REWARD_KEY",
     "TRUE_REWARD_PRESET",
     "AtariProxyWrapper",
     "LinearReward",
     "ProxyRewardWrapper",
+    "TrueRewardMonitor",
     "make_atari_env",
     "make_atari_vec_env",
     "make_cartpole_zero_proxy",
     "make_highway_env",
     "register_envs",
     "sign_reward",
+    "true_reward_monitors",
     "zero_reward",
 ]

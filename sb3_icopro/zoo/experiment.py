@@ -7,8 +7,12 @@ What it adds:
   ``sb3_icopro.labelers.LabelerCallback: {labeler: {class: ...}}``); the saved ``config.yml`` keeps the specs;
 - an ``eval_env_wrapper`` key (same format as ``env_wrapper``) wraps the evaluation envs instead of
   ``env_wrapper`` (for Atari: no life loss as terminal in evaluation, as in the reference);
-- evaluations report ``eval/mean_true_reward`` (:class:`~sb3_icopro.callbacks.TrueRewardEvalCallback`) and
-  training logs ``rollout/ep_true_rew_mean`` (:class:`~sb3_icopro.callbacks.TrueRewardLoggerCallback`);
+- every env is monitored by :class:`~sb3_icopro.envs.TrueRewardMonitor`, so what rl-zoo3 reads as the episode
+  reward is the true return: ``monitor.csv`` (``plot_train``), ``evaluations.npz`` (``all_plots``),
+  ``best_model.zip`` and the ``-optimize`` objective; the proxy return is recorded beside it (``proxy_r``,
+  ``proxy_results``, ``eval/mean_proxy_reward``, ``rollout/ep_proxy_rew_mean``);
+- evaluations use :class:`~sb3_icopro.callbacks.TrueRewardEvalCallback`, which checks that they count the true
+  return; training logs ``rollout/ep_true_rew_mean`` (:class:`~sb3_icopro.callbacks.TrueRewardLoggerCallback`);
 - without ``-conf``, an algorithm of :data:`~sb3_icopro.zoo.algos.ALGOS` reads ``zoo_configs/<algo>.yml``.
 """
 
@@ -29,6 +33,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_icopro.callbacks import TrueRewardEvalCallback, TrueRewardLoggerCallback
+from sb3_icopro.envs.monitor import true_reward_monitors
 from sb3_icopro.labelers import LabelerCallback
 from sb3_icopro.zoo.algos import ALGOS, register_algos
 from sb3_icopro.zoo.specs import build_from_spec
@@ -111,9 +116,8 @@ class ICoProExperimentManager(ExperimentManager):
             )
 
     def create_envs(self, n_envs: int, eval_env: bool = False, no_log: bool = False) -> VecEnv:
-        if not (eval_env and self.eval_env_wrapper is not None):
-            return super().create_envs(n_envs, eval_env=eval_env, no_log=no_log)
-        with replaced(self, "env_wrapper", self.eval_env_wrapper):
+        wrapper = self.eval_env_wrapper if eval_env and self.eval_env_wrapper is not None else self.env_wrapper
+        with true_reward_monitors(), replaced(self, "env_wrapper", wrapper):
             return super().create_envs(n_envs, eval_env=eval_env, no_log=no_log)
 
     def learn(self, model: BaseAlgorithm) -> None:
