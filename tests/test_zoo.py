@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import argparse
 import collections
+import math
 import pathlib
 
 import gymnasium as gym
 import numpy as np
+import optuna
 import pytest
 import rl_zoo3.exp_manager
+import rl_zoo3.hyperparams_opt
 import rl_zoo3.train
 import rl_zoo3.utils
 import torch as th
@@ -29,6 +32,7 @@ from sb3_icopro.experts import CartPoleExpert
 from sb3_icopro.labelers import Labeler
 from sb3_icopro.zoo import ALGOS, acting_class, build_from_spec, import_object, load_for_acting, register_algos
 from sb3_icopro.zoo.experiment import CONFIG_DIR, ICoProExperimentManager
+from sb3_icopro.zoo.optimize import NET_ARCH, SAMPLERS, convert_corrective_params, fitted_to_run
 
 CARTPOLE = "sb3_icopro/CartPoleZeroProxy-v1"
 CARTPOLE_LABELER = {
@@ -274,6 +278,52 @@ def test_best_model_is_chosen_on_the_true_return(tmp_path):
     assert evaluation.best_mean_reward == 5.0
     best = DQN.load(pathlib.Path(manager.save_path) / "best_model.zip")
     assert best.predict(np.zeros(1, dtype=np.float32), deterministic=True)[0] == 0  # SB3's Monitor would pick action 1
+
+
+# ------------------------------------------------------------------------------------------- hyperparameter search
+@pytest.mark.parametrize("algo", sorted(SAMPLERS))
+def test_sampled_hyperparameters_build_the_model(algo, tmp_path):
+    register_algos()
+    assert rl_zoo3.exp_manager.HYPERPARAMS_SAMPLER[algo] is SAMPLERS[algo]
+    assert rl_zoo3.exp_manager.HYPERPARAMS_CONVERTER[algo] is convert_corrective_params
+    trial = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=1)).ask()
+    sampled = SAMPLERS[algo](trial, 2, 1, {})
+    # rl-zoo3 turns a stored trial's params into the same arguments (train --trial-id).
+    assert convert_corrective_params(trial.params) == sampled
+    assert {"steps_per_iteration", "queries_per_iteration", "segment_length", "learning_rate"} <= set(sampled)
+    model, _ = _manager(tmp_path, CARTPOLE, algo=algo, config=str(CONFIG_DIR / f"{algo}.yml"), **sampled).setup_experiment()
+    for name, value in sampled.items():
+        if name == "policy_kwargs":
+            sizes = [layer.out_features for layer in model.q_net.q_net if isinstance(layer, th.nn.Linear)]
+            assert sizes[:-1] == value["net_arch"] and value["net_arch"] in NET_ARCH.values()
+        elif name == "learning_rate":
+            assert model.lr_schedule(1.0) == pytest.approx(value)
+        else:
+            assert getattr(model, name) == value
+
+
+def _fixed_trial(**params) -> optuna.trial.FixedTrial:
+    defaults = {"learning_rate": 1e-4, "net_arch": "small", "margin": 0.5, "label_weight": 0.5}
+    defaults |= {"pseudo_label_weight": 0.5, "finetune_learning_rate": 1e-4}
+    return optuna.trial.FixedTrial({**defaults, **params})
+
+
+def test_sampler_fitted_to_the_run_holds_every_label_and_keeps_policy_kwargs():
+    config = {"labeled_buffer_size": 1000, "policy_kwargs": {"features_extractor_kwargs": {"features_dim": 32}}}
+    sampler = fitted_to_run(SAMPLERS["icopro"], config, n_timesteps=1000)
+    sampled = sampler(_fixed_trial(steps_per_iteration=256, segment_length=25, queries_per_iteration=40), 2, 1, {})
+    assert sampled["labeled_buffer_size"] == math.ceil(1000 / 256) * 40 * 25  # 4 iterations of 1000 labels
+    assert sampled["policy_kwargs"] == {"features_extractor_kwargs": {"features_dim": 32}, "net_arch": [64, 64]}
+    small = sampler(_fixed_trial(steps_per_iteration=512, segment_length=5, queries_per_iteration=1), 2, 1, {})
+    assert small["labeled_buffer_size"] == 1000  # the config's, when larger
+    with_budget = fitted_to_run(SAMPLERS["icopro"], {**config, "max_labels": 30}, n_timesteps=1000)
+    budgeted = with_budget(_fixed_trial(steps_per_iteration=256, segment_length=25, queries_per_iteration=40), 2, 1, {})
+    assert budgeted["labeled_buffer_size"] == 30 + 1000  # the budget, overshot by at most one batch of 1000 labels
+
+
+def test_sampler_prunes_iterations_the_envs_cannot_split():
+    with pytest.raises(optuna.TrialPruned, match="n_envs=16"):
+        SAMPLERS["rlif"](_fixed_trial(steps_per_iteration=256, segment_length=25, queries_per_iteration=4), 2, 16, {})
 
 
 # ------------------------------------------------------------------------------------------- every config entry

@@ -14,6 +14,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_icopro import PVP, RLIF, DQfD, ICoPro
+from sb3_icopro.zoo.optimize import register_samplers
 
 ALGOS: dict[str, type[BaseAlgorithm]] = {"icopro": ICoPro, "pvp": PVP, "rlif": RLIF, "dqfd": DQfD}
 """``--algo`` name -> class; each has ``zoo_configs/<name>.yml``. New algorithms add themselves here."""
@@ -31,13 +32,15 @@ does not have are ignored)."""
 
 
 def register_algos(algos: Mapping[str, type[BaseAlgorithm]] | None = None) -> None:
-    """Add ``algos`` (default :data:`ALGOS`) to rl-zoo3's algorithm table.
+    """Add ``algos`` (default :data:`ALGOS`) to rl-zoo3's algorithm table, and their hyperparameter samplers.
 
     rl-zoo3 keeps one dict, ``rl_zoo3.utils.ALGOS``, that its modules import by name; it is updated in place, with
-    any other ``ALGOS`` dict an imported rl-zoo3 module holds.
+    any other ``ALGOS`` dict an imported rl-zoo3 module holds. The samplers of :mod:`sb3_icopro.zoo.optimize` go to
+    ``rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER`` (and their converter to ``HYPERPARAMS_CONVERTER``).
     """
     algos = ALGOS if algos is None else algos
     importlib.import_module("rl_zoo3.exp_manager")
+    register_samplers()
     tables = {
         id(module.ALGOS): module.ALGOS
         for name, module in list(sys.modules.items())

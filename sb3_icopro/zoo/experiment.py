@@ -12,7 +12,10 @@ What it adds:
   ``best_model.zip`` and the ``-optimize`` objective; the proxy return is recorded beside it (``proxy_r``,
   ``proxy_results``, ``eval/mean_proxy_reward``, ``rollout/ep_proxy_rew_mean``);
 - evaluations use :class:`~sb3_icopro.callbacks.TrueRewardEvalCallback`, which checks that they count the true
-  return; training logs ``rollout/ep_true_rew_mean`` (:class:`~sb3_icopro.callbacks.TrueRewardLoggerCallback`);
+  return, and ``-optimize`` trials :class:`~sb3_icopro.zoo.optimize.TrueRewardTrialEvalCallback`; training logs
+  ``rollout/ep_true_rew_mean`` (:class:`~sb3_icopro.callbacks.TrueRewardLoggerCallback`);
+- ``-optimize`` samples with :mod:`sb3_icopro.zoo.optimize`'s samplers for these algorithms, fitted to the run
+  (labeled buffer size, the config's other ``policy_kwargs``);
 - without ``-conf``, an algorithm of :data:`~sb3_icopro.zoo.algos.ALGOS` reads ``zoo_configs/<algo>.yml``.
 """
 
@@ -20,7 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import pathlib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, MutableMapping
 from typing import Any
 
 import rl_zoo3.exp_manager
@@ -36,6 +39,7 @@ from sb3_icopro.callbacks import TrueRewardEvalCallback, TrueRewardLoggerCallbac
 from sb3_icopro.envs.monitor import true_reward_monitors
 from sb3_icopro.labelers import LabelerCallback
 from sb3_icopro.zoo.algos import ALGOS, register_algos
+from sb3_icopro.zoo.optimize import SAMPLERS, TrueRewardTrialEvalCallback, fitted_to_run
 from sb3_icopro.zoo.specs import build_from_spec
 
 CONFIG_DIR = pathlib.Path(__file__).resolve().parents[2] / "zoo_configs"
@@ -53,6 +57,17 @@ def replaced(owner: Any, name: str, value: Any) -> Iterator[None]:
         yield
     finally:
         setattr(owner, name, previous)
+
+
+@contextlib.contextmanager
+def replaced_item(mapping: MutableMapping[Any, Any], key: Any, value: Any) -> Iterator[None]:
+    """Temporarily set ``mapping[key] = value``."""
+    previous = mapping[key]
+    mapping[key] = value
+    try:
+        yield
+    finally:
+        mapping[key] = previous
 
 
 def build_callback_specs(callbacks: Any) -> Any:
@@ -83,7 +98,8 @@ class ICoProExperimentManager(ExperimentManager):
         if self.optimize_hyperparameters and self.algo not in HYPERPARAMS_SAMPLER:
             raise ValueError(
                 f"rl-zoo3 has no hyperparameter sampler for {self.algo!r}: add one to "
-                "rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER (and HYPERPARAMS_CONVERTER) before optimising"
+                "rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER (and HYPERPARAMS_CONVERTER) before optimising, "
+                "as sb3_icopro.zoo.optimize does for its algorithms"
             )
         self.eval_env_wrapper: Callable | None = None
 
@@ -128,6 +144,15 @@ class ICoProExperimentManager(ExperimentManager):
             close = getattr(getattr(model, "labeler", None), "close", None)
             if callable(close):
                 close()
+
+    def hyperparameters_optimization(self) -> None:
+        """rl-zoo3's search, each trial scored on its true return, with this package's samplers fitted to the run."""
+        with contextlib.ExitStack() as stack:
+            stack.enter_context(replaced(rl_zoo3.exp_manager, "TrialEvalCallback", TrueRewardTrialEvalCallback))
+            if self.algo in SAMPLERS:
+                sampler = fitted_to_run(SAMPLERS[self.algo], self._hyperparams, self.n_timesteps)
+                stack.enter_context(replaced_item(HYPERPARAMS_SAMPLER, self.algo, sampler))
+            super().hyperparameters_optimization()
 
     def create_callbacks(self) -> None:
         # rl-zoo3 builds its EvalCallback in this method: have it build ours.
