@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import json
+import os
 import pathlib
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -10,6 +13,8 @@ import zipfile
 import numpy as np
 import pytest
 import yaml
+from stable_baselines3.common.monitor import load_results
+from stable_baselines3.common.results_plotter import window_func
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from sb3_icopro import ICoPro
@@ -22,11 +27,16 @@ SMALL = ["steps_per_iteration:200", "queries_per_iteration:4", "propagation_rece
 
 
 def run_module(module: str, *args: str, cwd: pathlib.Path) -> str:
+    return run_python("-m", module, *args, cwd=cwd)
+
+
+def run_python(*args: str, cwd: pathlib.Path) -> str:
+    environment = {**os.environ, "MPLBACKEND": "Agg"}  # rl-zoo3's plots, without a display
     result = subprocess.run(
-        [sys.executable, "-m", module, *args], cwd=cwd, capture_output=True, text=True, timeout=300, check=False
+        [sys.executable, *args], cwd=cwd, capture_output=True, text=True, timeout=300, check=False, env=environment
     )
     output = result.stdout + result.stderr
-    assert result.returncode == 0, f"{module} {' '.join(args)} failed:\n{output[-4000:]}"
+    assert result.returncode == 0, f"python {' '.join(args)} failed:\n{output[-4000:]}"
     return output
 
 
@@ -77,6 +87,36 @@ def test_train_saves_labels_checkpoints_and_true_reward_logs(trained):
     (events,) = (trained / "tb").rglob("events.out.tfevents.*")
     tags = EventAccumulator(str(events)).Reload().Tags()["scalars"]
     assert {"rollout/ep_true_rew_mean", "rollout/ep_rew_mean", "eval/mean_true_reward", "labels/total"} <= set(tags)
+
+
+# rl-zoo3's plot_train, then the y values of the curves it drew.
+PLOT_TRAIN = """
+import json, sys
+from matplotlib import pyplot as plt
+from rl_zoo3.plots.plot_train import plot_train
+sys.argv = ["plot_train", *sys.argv[1:]]
+plot_train()
+print(json.dumps([line.get_ydata().tolist() for line in plt.gca().get_lines()]))
+"""
+
+
+def test_rl_zoo3_plots_show_the_true_return(trained, tmp_path):
+    """rl-zoo3's own scripts, without flags that pick a key, draw the true return (the proxy is always 0)."""
+    run = tmp_path / "logs" / "icopro" / f"{RUN_NAME}_1"
+    shutil.copytree(trained / "logs" / "icopro" / f"{RUN_NAME}_1", run)  # this run only
+    output = run_python("-c", PLOT_TRAIN, "-a", "icopro", "-e", "CartPoleZeroProxy-v1", "-f", "logs", "-w", "5", cwd=tmp_path)
+    (curve,) = json.loads(output.strip().splitlines()[-1])
+    episodes = load_results(str(run))  # CartPole's true return is the episode length
+    assert np.array_equal(episodes["r"], episodes["l"]) and not episodes["proxy_r"].any()
+    _, expected = window_func(np.cumsum(episodes["l"].to_numpy()), episodes["l"].to_numpy(), 5, np.mean)
+    assert curve == pytest.approx(expected.tolist()) and min(curve) >= 8
+
+    output = run_module(
+        "rl_zoo3.plots.all_plots", "-a", "icopro", "-e", "CartPoleZeroProxy-v1", "-f", "logs", "--no-display", cwd=tmp_path
+    )
+    (row,) = [line for line in output.splitlines() if line.startswith("|CartPoleZeroProxy-v1")]
+    last_evaluation = np.load(run / "evaluations.npz")["results"][-1]
+    assert row.split("|")[2].strip() == f"{np.mean(last_evaluation):.0f} +/- 0" and np.mean(last_evaluation) >= 8
 
 
 def test_enjoy_plays_the_saved_agent(trained):
