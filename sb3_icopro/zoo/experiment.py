@@ -7,8 +7,15 @@ What it adds:
   ``sb3_icopro.labelers.LabelerCallback: {labeler: {class: ...}}``); the saved ``config.yml`` keeps the specs;
 - an ``eval_env_wrapper`` key (same format as ``env_wrapper``) wraps the evaluation envs instead of
   ``env_wrapper`` (for Atari: no life loss as terminal in evaluation, as in the reference);
-- evaluations report ``eval/mean_true_reward`` (:class:`~sb3_icopro.callbacks.TrueRewardEvalCallback`) and
-  training logs ``rollout/ep_true_rew_mean`` (:class:`~sb3_icopro.callbacks.TrueRewardLoggerCallback`);
+- every env is monitored by :class:`~sb3_icopro.envs.TrueRewardMonitor`, so what rl-zoo3 reads as the episode
+  reward is the true return: ``monitor.csv`` (``plot_train``), ``evaluations.npz`` (``all_plots``),
+  ``best_model.zip`` and the ``-optimize`` objective; the proxy return is recorded beside it (``proxy_r``,
+  ``proxy_results``, ``eval/mean_proxy_reward``, ``rollout/ep_proxy_rew_mean``);
+- evaluations use :class:`~sb3_icopro.callbacks.TrueRewardEvalCallback`, which checks that they count the true
+  return, and ``-optimize`` trials :class:`~sb3_icopro.zoo.optimize.TrueRewardTrialEvalCallback`; training logs
+  ``rollout/ep_true_rew_mean`` (:class:`~sb3_icopro.callbacks.TrueRewardLoggerCallback`);
+- ``-optimize`` samples with :mod:`sb3_icopro.zoo.optimize`'s samplers for these algorithms, fitted to the run
+  (labeled buffer size, the config's other ``policy_kwargs``);
 - without ``-conf``, an algorithm of :data:`~sb3_icopro.zoo.algos.ALGOS` reads ``zoo_configs/<algo>.yml``.
 """
 
@@ -16,7 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import pathlib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, MutableMapping
 from typing import Any
 
 import rl_zoo3.exp_manager
@@ -29,8 +36,10 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_icopro.callbacks import TrueRewardEvalCallback, TrueRewardLoggerCallback
+from sb3_icopro.envs.monitor import true_reward_monitors
 from sb3_icopro.labelers import LabelerCallback
 from sb3_icopro.zoo.algos import ALGOS, register_algos
+from sb3_icopro.zoo.optimize import SAMPLERS, TrueRewardTrialEvalCallback, fitted_to_run
 from sb3_icopro.zoo.specs import build_from_spec
 
 CONFIG_DIR = pathlib.Path(__file__).resolve().parents[2] / "zoo_configs"
@@ -48,6 +57,17 @@ def replaced(owner: Any, name: str, value: Any) -> Iterator[None]:
         yield
     finally:
         setattr(owner, name, previous)
+
+
+@contextlib.contextmanager
+def replaced_item(mapping: MutableMapping[Any, Any], key: Any, value: Any) -> Iterator[None]:
+    """Temporarily set ``mapping[key] = value``."""
+    previous = mapping[key]
+    mapping[key] = value
+    try:
+        yield
+    finally:
+        mapping[key] = previous
 
 
 def build_callback_specs(callbacks: Any) -> Any:
@@ -78,7 +98,8 @@ class ICoProExperimentManager(ExperimentManager):
         if self.optimize_hyperparameters and self.algo not in HYPERPARAMS_SAMPLER:
             raise ValueError(
                 f"rl-zoo3 has no hyperparameter sampler for {self.algo!r}: add one to "
-                "rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER (and HYPERPARAMS_CONVERTER) before optimising"
+                "rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER (and HYPERPARAMS_CONVERTER) before optimising, "
+                "as sb3_icopro.zoo.optimize does for its algorithms"
             )
         self.eval_env_wrapper: Callable | None = None
 
@@ -111,9 +132,8 @@ class ICoProExperimentManager(ExperimentManager):
             )
 
     def create_envs(self, n_envs: int, eval_env: bool = False, no_log: bool = False) -> VecEnv:
-        if not (eval_env and self.eval_env_wrapper is not None):
-            return super().create_envs(n_envs, eval_env=eval_env, no_log=no_log)
-        with replaced(self, "env_wrapper", self.eval_env_wrapper):
+        wrapper = self.eval_env_wrapper if eval_env and self.eval_env_wrapper is not None else self.env_wrapper
+        with true_reward_monitors(), replaced(self, "env_wrapper", wrapper):
             return super().create_envs(n_envs, eval_env=eval_env, no_log=no_log)
 
     def learn(self, model: BaseAlgorithm) -> None:
@@ -124,6 +144,15 @@ class ICoProExperimentManager(ExperimentManager):
             close = getattr(getattr(model, "labeler", None), "close", None)
             if callable(close):
                 close()
+
+    def hyperparameters_optimization(self) -> None:
+        """rl-zoo3's search, each trial scored on its true return, with this package's samplers fitted to the run."""
+        with contextlib.ExitStack() as stack:
+            stack.enter_context(replaced(rl_zoo3.exp_manager, "TrialEvalCallback", TrueRewardTrialEvalCallback))
+            if self.algo in SAMPLERS:
+                sampler = fitted_to_run(SAMPLERS[self.algo], self._hyperparams, self.n_timesteps)
+                stack.enter_context(replaced_item(HYPERPARAMS_SAMPLER, self.algo, sampler))
+            super().hyperparameters_optimization()
 
     def create_callbacks(self) -> None:
         # rl-zoo3 builds its EvalCallback in this method: have it build ours.
