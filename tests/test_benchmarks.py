@@ -156,3 +156,15 @@ def test_gpu_script_runs_on_a_cpu_with_a_tiny_budget(tmp_path):
     assert report["icopro"]["iterations"] >= 1 and report["icopro"]["gradient_steps"] > 0
     assert report["icopro"]["hyperparameters"]["steps_per_iteration"] == 100
     assert report["dqn"]["hyperparameters"]["learning_starts"] == 50
+
+
+def test_every_cell_builds_what_the_snapshot_says():
+    """Each task x algorithm x labeler builds the model, env, labeler and evaluation of tests/data/benchmark_cells.json
+    (written at commit 7875b37), so the results in docs/results.md stay reproducible; after a deliberate change,
+    rewrite it with ``python benchmarks/cells.py --out tests/data/benchmark_cells.json`` and say why in the commit."""
+    import cells
+
+    expected = json.loads((pathlib.Path(__file__).parent / "data" / "benchmark_cells.json").read_text())
+    actual = json.loads(cells.dumps(cells.snapshot()))
+    assert len(actual["cells"]) == 300
+    assert cells.differences(expected, actual) == []

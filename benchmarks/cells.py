@@ -1,0 +1,286 @@
+"""What every cell of the benchmark matrix builds, as canonical JSON, to check that a refactor changes none of them.
+
+    python benchmarks/cells.py --out tests/data/benchmark_cells.json     # write the snapshot
+    python benchmarks/cells.py --check tests/data/benchmark_cells.json   # compare with it (what the test does)
+
+A cell is one task x algorithm x labeler of ``run.py``'s matrix, built as ``run.py`` builds a run (seed 0, a label
+budget of :data:`BUDGET`), without training it. For each: the model class, its policy, every constructor argument
+with the defaults filled in (classes and functions by their qualified names), and the labeler with its nested
+settings; for the labeler's own policy, the expert and its epsilon. Per task: the training and the evaluation env
+(VecEnv wrappers, the gym wrapper chain and its settings, the spaces, and a fingerprint of a seeded rollout), and
+the env steps, evaluation interval and evaluation episodes of each mode. Per mode: the runs ``run.py --mode <mode>``
+makes by default.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import functools
+import hashlib
+import inspect
+import json
+import pathlib
+import sys
+import types
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+
+import run
+from tasks import ALGOS, LABELER_AS_POLICY, LABELERS, MODES, TASKS, algo_kwargs, make_labeler, policy_of
+
+from sb3_icopro.envs import TRUE_REWARD_KEY
+
+SEED = 0
+BUDGET = 123
+"""The label budget the cells are built with: a value no task uses, so the snapshot shows where it goes."""
+ROLLOUT_STEPS = 40
+# Attributes that differ between two constructions of the same object (Monitor's start time).
+VOLATILE = {"t_start"}
+
+
+def qualified_name(obj: Any) -> str:
+    return f"{obj.__module__}.{obj.__qualname__}"
+
+
+def describe(value: Any, depth: int = 0) -> Any:
+    """A JSON value that says what ``value`` is: plain values as they are, classes and functions by name, objects
+    as their class and attributes (nested objects likewise), arrays by shape, type and digest."""
+    if value is None or isinstance(value, bool | int | str):
+        return value
+    if isinstance(value, float):
+        return value if np.isfinite(value) else repr(value)
+    if isinstance(value, np.generic):
+        return describe(value.item(), depth)
+    if isinstance(value, np.ndarray):
+        if value.size <= 16:
+            return {"array": describe(value.tolist(), depth), "dtype": str(value.dtype)}
+        return {"array": list(value.shape), "dtype": str(value.dtype), "sha256": hashlib.sha256(value.tobytes()).hexdigest()}
+    if isinstance(value, type | types.FunctionType | types.BuiltinFunctionType):
+        return qualified_name(value)
+    if isinstance(value, types.MethodType):
+        return {"method": value.__func__.__qualname__, "of": describe(value.__self__, depth + 1)}
+    if isinstance(value, functools.partial):
+        return {
+            "partial": describe(value.func, depth),
+            "args": describe(value.args, depth),
+            "keywords": describe(value.keywords, depth),
+        }
+    if isinstance(value, gym.Space):
+        return repr(value)
+    if isinstance(value, np.random.Generator):
+        return {"class": "numpy.random.Generator", "state": describe(value.bit_generator.state, depth)}
+    if isinstance(value, dict):
+        return {str(key): describe(item, depth + 1) for key, item in value.items()}
+    if isinstance(value, list | tuple):
+        return [describe(item, depth + 1) for item in value]
+    if isinstance(value, set | frozenset):
+        return sorted(describe(item, depth + 1) for item in value)
+    if isinstance(value, gym.Env | VecEnv):
+        return {"env": qualified_name(type(value))}
+    if depth > 8:
+        return {"class": qualified_name(type(value))}
+    if dataclasses.is_dataclass(value) or hasattr(value, "__dict__"):
+        attributes = dict(vars(value)) if hasattr(value, "__dict__") else {}
+        if dataclasses.is_dataclass(value):
+            attributes.update({field.name: getattr(value, field.name) for field in dataclasses.fields(value)})
+        return {
+            "class": qualified_name(type(value)),
+            **{key: describe(item, depth + 1) for key, item in sorted(attributes.items()) if key not in VOLATILE},
+        }
+    return repr(value)
+
+
+def constructor_arguments(cls: type, kwargs: dict[str, Any]) -> dict[str, Any]:
+    """Every argument ``cls(policy, env, **kwargs)`` is constructed with: ``kwargs`` over the defaults, which are
+    looked up along the classes a ``**kwargs`` passes them on to."""
+    defaults: dict[str, Any] = {}
+    for klass in cls.__mro__:
+        if "__init__" not in vars(klass):
+            continue
+        parameters = list(inspect.signature(vars(klass)["__init__"]).parameters.values())[1:]
+        for parameter in parameters:
+            if parameter.kind not in (parameter.VAR_POSITIONAL, parameter.VAR_KEYWORD):
+                defaults.setdefault(parameter.name, parameter.default)
+        if not any(parameter.kind is parameter.VAR_KEYWORD for parameter in parameters):
+            break
+    unknown = set(kwargs) - set(defaults)
+    if unknown:
+        raise TypeError(f"{cls.__name__} takes no arguments {sorted(unknown)}")
+    arguments = {**defaults, **kwargs}
+    for name in ("policy", "env", "_init_setup_model"):
+        arguments.pop(name, None)
+    return {name: describe(value) for name, value in sorted(arguments.items())}
+
+
+def describe_env(venv: VecEnv, steps: int = ROLLOUT_STEPS) -> dict[str, Any]:
+    """The VecEnv wrappers, the gym wrappers of its first env (outermost first) and their settings, the spaces, and
+    a digest of a rollout of ``steps`` steps from its (seeded) reset, the actions drawn with a fixed seed."""
+    vec_wrappers = []
+    inner: Any = venv
+    while isinstance(inner, VecEnvWrapper):
+        # class_attributes: the wrapped class's own attribute table (functions and their addresses)
+        attributes = {key: value for key, value in vars(inner).items() if key not in ("venv", "class_attributes")}
+        vec_wrappers.append({"class": qualified_name(type(inner)), **describe(attributes)})
+        inner = inner.venv
+    assert isinstance(inner, DummyVecEnv), "benchmark envs are DummyVecEnvs"
+    vec_wrappers.append(
+        {"class": qualified_name(type(inner)), "seeds": describe(inner._seeds), "options": describe(inner._options)}
+    )
+    wrappers = []
+    env: Any = inner.envs[0]
+    while isinstance(env, gym.Wrapper):
+        attributes = {key: value for key, value in vars(env).items() if key != "env" and key not in VOLATILE}
+        wrappers.append({"class": qualified_name(type(env)), **describe(attributes)})
+        env = env.env
+    unwrapped = {
+        "class": qualified_name(type(env)),
+        "spec": env.spec.id if env.spec is not None else None,
+        "spec_kwargs": describe(env.spec.kwargs if env.spec is not None else None),
+        "config": describe(getattr(env, "config", None)),
+    }
+    digest = hashlib.sha256()
+
+    def add(*arrays: Any) -> None:
+        for array in arrays:
+            array = np.asarray(array)
+            if array.dtype.kind == "f":
+                array = np.round(array.astype(np.float64), 6)
+            digest.update(array.tobytes())
+
+    actions = np.random.default_rng(0)
+    observations = venv.reset()
+    add(observations)
+    for _ in range(steps):
+        action = actions.integers(venv.action_space.n, size=venv.num_envs)  # type: ignore[attr-defined]
+        observations, rewards, dones, infos = venv.step(action)
+        add(observations, rewards, dones, [info[TRUE_REWARD_KEY] for info in infos])
+    return {
+        "num_envs": venv.num_envs,
+        "observation_space": repr(venv.observation_space),
+        "action_space": repr(venv.action_space),
+        "vec_env": vec_wrappers,
+        "wrappers": wrappers,
+        "unwrapped": unwrapped,
+        "rollout_sha256": digest.hexdigest(),
+    }
+
+
+def build_cell(task_name: str, algo_name: str, labeler: str, n_actions: int) -> dict[str, Any]:
+    """What ``run.run_one`` builds for one run of the cell (seed :data:`SEED`, budget :data:`BUDGET`)."""
+    task = TASKS[task_name]
+    if algo_name == LABELER_AS_POLICY:
+        epsilon = 0.3 if labeler == "noisy" else 0.0
+        policy = run.EpsilonExpert(task.make_expert("policy"), n_actions, epsilon, SEED)
+        return {"class": qualified_name(run.EpsilonExpert), "policy": describe(policy)}
+    algo = ALGOS[algo_name]
+    kwargs = algo_kwargs(task, algo)
+    if algo.uses_labels:
+        kwargs.update(labeler=make_labeler(labeler, task.make_expert("labeler"), n_actions, seed=SEED), max_labels=BUDGET)
+    return {
+        "class": qualified_name(algo.cls),
+        "policy": describe(policy_of(task, algo)),
+        "arguments": constructor_arguments(algo.cls, {**kwargs, "seed": SEED}),
+    }
+
+
+def mode_runs() -> dict[str, list[str]]:
+    """The runs ``run.py --mode <mode>`` makes with no other flag, as ``task/algo/labeler/budget/seed``."""
+    runs: dict[str, list[str]] = {}
+    prepare_csv = run.prepare_csv
+    try:
+        for mode in MODES:
+
+            def capture(path: pathlib.Path, specs: list[run.RunSpec], _mode: str = mode) -> list[run.RunSpec]:
+                runs[_mode] = ["/".join(spec.key) for spec in specs]
+                return []  # nothing to run
+
+            run.prepare_csv = capture
+            run.main(["--mode", mode, "--out", "/nonexistent/cells.csv", "--jobs", "1"])
+    finally:
+        run.prepare_csv = prepare_csv
+    return runs
+
+
+def snapshot() -> dict[str, Any]:
+    tasks: dict[str, Any] = {}
+    cells: dict[str, Any] = {}
+    for task_name, task in TASKS.items():
+        train_env, eval_env = task.make_env(SEED, True), task.make_env(SEED + 10_000, False)
+        tasks[task_name] = {
+            "train_env": describe_env(train_env),
+            "eval_env": describe_env(eval_env),
+            "timesteps": task.timesteps,
+            "eval_every": task.eval_every,
+            "eval_episodes": task.eval_episodes,
+        }
+        n_actions = int(eval_env.action_space.n)  # type: ignore[attr-defined]
+        train_env.close()
+        eval_env.close()
+        for algo_name in (*ALGOS, LABELER_AS_POLICY):
+            for labeler in LABELERS:
+                cells[f"{task_name}/{algo_name}/{labeler}"] = build_cell(task_name, algo_name, labeler, n_actions)
+    return {"seed": SEED, "budget": BUDGET, "tasks": tasks, "cells": cells, "mode_runs": mode_runs()}
+
+
+def dumps(report: dict[str, Any]) -> str:
+    """One line per cell and per task (stable and diffable), keys sorted."""
+    lines = ["{"]
+    items = list(report.items())
+    for index, (key, value) in enumerate(items):
+        end = "," if index < len(items) - 1 else ""
+        if isinstance(value, dict) and key in ("tasks", "cells", "mode_runs"):
+            lines.append(f"  {json.dumps(key)}: {{")
+            entries = sorted(value.items())
+            for inner_index, (name, item) in enumerate(entries):
+                inner_end = "," if inner_index < len(entries) - 1 else ""
+                lines.append(f"    {json.dumps(name)}: {json.dumps(item, sort_keys=True)}{inner_end}")
+            lines.append(f"  }}{end}")
+        else:
+            lines.append(f"  {json.dumps(key)}: {json.dumps(value, sort_keys=True)}{end}")
+    lines.append("}")
+    return "\n".join(lines) + "\n"
+
+
+def differences(expected: dict[str, Any], actual: dict[str, Any], path: str = "") -> list[str]:
+    """Where two snapshots differ, as ``path: expected -> actual`` lines."""
+    if isinstance(expected, dict) and isinstance(actual, dict):
+        found = []
+        for key in sorted(set(expected) | set(actual)):
+            where = f"{path}/{key}" if path else key
+            if key not in actual:
+                found.append(f"{where}: missing")
+            elif key not in expected:
+                found.append(f"{where}: unexpected {json.dumps(actual[key])[:200]}")
+            else:
+                found.extend(differences(expected[key], actual[key], where))
+        return found
+    if expected != actual:
+        return [f"{path}: {json.dumps(expected)[:200]} -> {json.dumps(actual)[:200]}"]
+    return []
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    group = parser.add_mutually_exclusive_group(required=True)
+    group.add_argument("--out", type=pathlib.Path, help="write the snapshot here")
+    group.add_argument("--check", type=pathlib.Path, help="compare with this snapshot; exit 1 where they differ")
+    args = parser.parse_args()
+    report = json.loads(dumps(snapshot()))
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(dumps(report))
+        print(f"{len(report['cells'])} cells of {len(report['tasks'])} tasks: {args.out}")
+        return
+    found = differences(json.loads(args.check.read_text()), report)
+    print("\n".join(found) or f"all {len(report['cells'])} cells as in {args.check}")
+    sys.exit(1 if found else 0)
+
+
+if __name__ == "__main__":
+    main()
