@@ -100,13 +100,18 @@ def make_atari_env(
     return AtariProxyWrapper(env, terminal_on_life_loss=training, ram_in_info=ram_in_info, **wrapper_kwargs)
 
 
-def _make_ale_env(env_id: str) -> gym.Env:
-    """``gym.make`` of an ALE id, with SB3's ``make_vec_env`` default render mode, in any process: a SubprocVecEnv
-    worker has not imported ale_py, which registers the ids."""
+def make_ale_env(game_id: str, render_mode: str | None = "rgb_array") -> gym.Env:
+    """``gym.make`` of an ALE id, by default with SB3's ``make_vec_env`` render mode, in any process: a SubprocVecEnv
+    worker has not imported ale_py, which registers the ids. The entry point of the benchmark's Atari ids
+    (``sb3_icopro/BenchmarkPong-v4``, ...), which rl-zoo3 then wraps as it wraps the game's own id.
+
+    :param game_id: e.g. ``"PongNoFrameskip-v4"``
+    :param render_mode: ALE's render mode
+    """
     import ale_py
 
     gym.register_envs(ale_py)
-    return gym.make(env_id, render_mode="rgb_array")
+    return gym.make(game_id, render_mode=render_mode)
 
 
 def make_atari_vec_env(
@@ -134,7 +139,7 @@ def make_atari_vec_env(
     :param wrapper_kwargs: other :class:`AtariProxyWrapper` arguments
     """
     env = make_vec_env(
-        functools.partial(_make_ale_env, env_id),
+        functools.partial(make_ale_env, env_id),
         n_envs=n_envs,
         seed=seed,
         vec_env_cls=vec_env_cls,

@@ -1,19 +1,31 @@
 """Gymnasium ids of the package's tasks, so ``gym.make`` and rl-zoo3 (``--env``) can build them by name.
 
-Atari games keep their own ``<Game>NoFrameskip-v4`` ids; their preprocessing and proxy come from
+Atari games keep their own ``<Game>NoFrameskip-v4`` ids (only the benchmark's CPU-sized Pong and Freeway tasks
+have ids of their own, for their own zoo entries); their preprocessing and proxy come from
 :class:`~sb3_icopro.envs.atari.AtariProxyWrapper` (rl-zoo3's ``env_wrapper``).
 """
 
 from __future__ import annotations
 
+from typing import Any
+
 import gymnasium as gym
 
-ENV_IDS = {
+ENV_IDS: dict[str, tuple[str, dict[str, Any]]] = {
     "sb3_icopro/CartPoleZeroProxy-v1": ("sb3_icopro.envs.cartpole:make_cartpole_zero_proxy", {}),
     "sb3_icopro/HighwayProxy-v0": ("sb3_icopro.envs.highway:make_highway_env", {"fast": False}),
     "sb3_icopro/HighwayFastProxy-v0": ("sb3_icopro.envs.highway:make_highway_env", {"fast": True}),
+    # The benchmark's tasks (benchmarks/tasks.py): the same envs under ids of their own, so that zoo_configs/ holds
+    # their CPU-sized settings beside the paper-scale entries of the ids above.
+    "sb3_icopro/BenchmarkCartPoleZero-v1": ("sb3_icopro.envs.cartpole:make_cartpole_zero_proxy", {}),
+    "sb3_icopro/BenchmarkHighwayFast-v0": ("sb3_icopro.envs.highway:make_highway_env", {"fast": True}),
+    "sb3_icopro/BenchmarkHighwayFast20k-v0": ("sb3_icopro.envs.highway:make_highway_env", {"fast": True}),
+    "sb3_icopro/BenchmarkPong-v4": ("sb3_icopro.envs.atari:make_ale_env", {"game_id": "PongNoFrameskip-v4"}),
+    "sb3_icopro/BenchmarkFreeway-v4": ("sb3_icopro.envs.atari:make_ale_env", {"game_id": "FreewayNoFrameskip-v4"}),
 }
-"""id -> (entry point, default kwargs). The highway ids take ``proxy=<preset>`` (default ``"lane_change"``)."""
+"""id -> (entry point, default kwargs). The highway ids take ``proxy=<preset>`` (default ``"lane_change"``); the
+benchmark's Atari ids are the game's own env, to be wrapped by ``AtariProxyWrapper`` (their zoo entries'
+``env_wrapper``)."""
 
 
 def register_envs() -> None:
