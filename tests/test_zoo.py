@@ -219,8 +219,13 @@ def test_every_registered_algorithm_has_a_config():
 def test_config_buffers_hold_a_whole_run(algo, key):
     entry = _load_entry(algo, key)
     iterations = int(entry["n_timesteps"]) // entry["steps_per_iteration"]
+    per_iteration = entry["queries_per_iteration"] * entry["segment_length"]
     assert entry["buffer_size"] >= entry["propagation_recent_iterations"] * entry["steps_per_iteration"]
-    assert entry["labeled_buffer_size"] >= iterations * entry["queries_per_iteration"] * entry["segment_length"]
+    # With a label budget, the last iteration's queries can go past it (the budget is checked before each).
+    most_labels = iterations * per_iteration
+    if entry.get("max_labels") is not None:
+        most_labels = min(most_labels, entry["max_labels"] - 1 + per_iteration)
+    assert entry["labeled_buffer_size"] >= most_labels
 
 
 @pytest.mark.parametrize(("algo", "key"), CORRECTIVE_ENTRIES)

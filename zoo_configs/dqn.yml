@@ -60,3 +60,100 @@ atari: &atari
   n_steps: 20
   exploration_fraction: 0.1
   exploration_final_eps: 0.01
+
+# ---------------------------------------------------------------------------------------------------------------------
+# The benchmark's tasks (benchmarks/tasks.py, docs/results.md), sized for a 2-core CPU: the ids, networks, buffers,
+# n-step returns and env steps of icopro.yml's entries of the same ids. As there, DQN updates every 4 steps with the
+# target network copied once per ICoPro iteration; its epsilon goes from 1 to 0.05 over the first 20% of the run.
+# benchmarks/run.py reads them from here; see icopro.yml.
+#   python -m sb3_icopro.train --algo dqn --env sb3_icopro/BenchmarkCartPoleZero-v1 -conf zoo_configs/dqn.yml \
+#       --seed 0 --num-threads 1
+
+sb3_icopro/BenchmarkCartPoleZero-v1:
+  n_timesteps: 10000
+  policy: MlpPolicy
+  learning_rate: !!float 1e-4
+  batch_size: 128
+  buffer_size: 20000
+  learning_starts: 500
+  train_freq: 4
+  gradient_steps: 1
+  target_update_interval: 500
+  n_steps: 5
+  exploration_fraction: 0.2
+  exploration_final_eps: 0.05
+
+sb3_icopro/BenchmarkHighwayFast-v0:
+  env_kwargs:
+    proxy: lane_change
+  n_timesteps: 4000
+  policy: MlpPolicy
+  learning_rate: !!float 1e-4
+  batch_size: 128
+  buffer_size: 50000
+  learning_starts: 500
+  train_freq: 4
+  gradient_steps: 1
+  target_update_interval: 500
+  n_steps: 20
+  exploration_fraction: 0.2
+  exploration_final_eps: 0.05
+
+# The same dueling network as ICoPro's (rl-zoo3 imports a policy given by its dotted path).
+sb3_icopro/BenchmarkHighwayFast20k-v0:
+  env_kwargs:
+    proxy: lane_change
+  n_timesteps: 20000
+  policy: sb3_icopro.common.policies.DuelingMlpPolicy
+  learning_rate: !!float 1e-4
+  batch_size: 128
+  buffer_size: 50000
+  learning_starts: 500
+  train_freq: 4
+  gradient_steps: 1
+  target_update_interval: 500
+  n_steps: 20
+  exploration_fraction: 0.2
+  exploration_final_eps: 0.05
+
+# SB3's own replay buffer (SB3's DQN picks its NStepReplayBuffer for n_steps), as the benchmark has always run it.
+sb3_icopro/BenchmarkPong-v4:
+  env_wrapper:
+    - sb3_icopro.envs.atari.AtariProxyWrapper: {ram_in_info: true}
+  eval_env_wrapper:
+    - sb3_icopro.envs.atari.AtariProxyWrapper: {terminal_on_life_loss: false, ram_in_info: true}
+  frame_stack: 4
+  n_timesteps: 30000
+  policy: CnnPolicy
+  policy_kwargs: &benchmark_atari_policy_kwargs
+    features_extractor_class: {class: sb3_icopro.common.torch_layers.SmallAtariCNN, call: false}
+  learning_rate: !!float 1e-4
+  batch_size: 128
+  buffer_size: 30000
+  learning_starts: 1000
+  train_freq: 4
+  gradient_steps: 1
+  target_update_interval: 2000
+  n_steps: 20
+  exploration_fraction: 0.2
+  exploration_final_eps: 0.05
+
+sb3_icopro/BenchmarkFreeway-v4:
+  env_wrapper:
+    - sb3_icopro.envs.atari.AtariProxyWrapper: {ram_in_info: true}
+  eval_env_wrapper:
+    - sb3_icopro.envs.atari.AtariProxyWrapper: {terminal_on_life_loss: false, ram_in_info: true}
+  frame_stack: 4
+  n_timesteps: 30720
+  policy: CnnPolicy
+  policy_kwargs: *benchmark_atari_policy_kwargs
+  learning_rate: !!float 1e-4
+  batch_size: 128
+  buffer_size: 30000
+  learning_starts: 1000
+  train_freq: 4
+  gradient_steps: 1
+  target_update_interval: 2048
+  n_steps: 20
+  exploration_fraction: 0.2
+  exploration_final_eps: 0.05

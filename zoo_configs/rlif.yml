@@ -142,3 +142,136 @@ AlienNoFrameskip-v4:
 
 HeroNoFrameskip-v4:
   <<: *atari
+
+# ---------------------------------------------------------------------------------------------------------------------
+# The benchmark's tasks (benchmarks/tasks.py, docs/results.md), sized for a 2-core CPU: the entries of the same ids in
+# icopro.yml, without the finetune phase's settings (RLIF has none), and with 1-step TD. benchmarks/run.py reads them
+# from here; see icopro.yml.
+#   python -m sb3_icopro.train --algo rlif --env sb3_icopro/BenchmarkCartPoleZero-v1 -conf zoo_configs/rlif.yml \
+#       --seed 0 --num-threads 1
+
+# cartpole-zero: CartPole-v1 whose proxy reward is 0 (as sb3_icopro/CartPoleZeroProxy-v1); 10k steps, 500 labels.
+sb3_icopro/BenchmarkCartPoleZero-v1:
+  n_timesteps: 10000
+  policy: MlpPolicy
+  steps_per_iteration: 500
+  segment_length: 10
+  queries_per_iteration: 10
+  propagation_recent_iterations: 10
+  n_steps: 1
+  batch_size: 128
+  learning_rate: !!float 1e-4
+  buffer_size: 20000
+  labeled_buffer_size: 100000
+  max_labels: 500
+  labeler:
+    class: sb3_icopro.labelers.OracleLabeler
+    kwargs:
+      model: {class: sb3_icopro.experts.CartPoleExpert}
+      corrections_per_segment: 1
+
+# highway-fast: highway-fast-v0 with the lane-change proxy, judged on the default preset (as
+# sb3_icopro/HighwayFastProxy-v0), SB3's 64-64 MLP; 4k steps (the 12k-step table: -n 12000), 500 labels.
+sb3_icopro/BenchmarkHighwayFast-v0:
+  env_kwargs:
+    proxy: lane_change
+  n_timesteps: 4000
+  policy: MlpPolicy
+  steps_per_iteration: 500
+  segment_length: 10
+  queries_per_iteration: 10
+  propagation_recent_iterations: 100
+  n_steps: 1
+  batch_size: 128
+  learning_rate: !!float 1e-4
+  buffer_size: 50000
+  labeled_buffer_size: 100000
+  max_labels: 500
+  labeler: &benchmark_highway_labeler
+    class: sb3_icopro.labelers.OracleLabeler
+    kwargs:
+      model:
+        class: sb3_icopro.experts.highway.HighwayExpert
+        method: from_config
+        kwargs:
+          config: {class: sb3_icopro.envs.highway.labeler_config, kwargs: {fast: true}}
+      corrections_per_segment: 1
+
+# highway-fast-20k: the same env, with the settings that made ICoPro's corrections stick (docs/results.md,
+# "highway-fast, 20,000 env steps"), for every algorithm: the reference's dueling network, segments cut back from
+# episode ends, 30 queries per iteration; 20k steps, 1,000 labels.
+sb3_icopro/BenchmarkHighwayFast20k-v0:
+  env_kwargs:
+    proxy: lane_change
+  n_timesteps: 20000
+  policy: DuelingMlpPolicy
+  steps_per_iteration: 500
+  segment_length: 10
+  segment_alignment: end
+  queries_per_iteration: 30
+  propagation_recent_iterations: 100
+  n_steps: 1
+  batch_size: 128
+  learning_rate: !!float 1e-4
+  buffer_size: 50000
+  labeled_buffer_size: 2000  # the budget and one iteration's queries
+  max_labels: 1000
+  labeler: *benchmark_highway_labeler
+
+# pong: PongNoFrameskip-v4 with the reference preprocessing and the sign-clipped score as proxy, SmallAtariCNN (the
+# 2013 DQN network, half of NatureCNN's time per step on a CPU); 2000-step iterations of 100 propagation gradient
+# steps; 30k steps, 500 labels.
+sb3_icopro/BenchmarkPong-v4:
+  env_wrapper:
+    - sb3_icopro.envs.atari.AtariProxyWrapper: {ram_in_info: true}
+  eval_env_wrapper:
+    - sb3_icopro.envs.atari.AtariProxyWrapper: {terminal_on_life_loss: false, ram_in_info: true}
+  frame_stack: 4
+  n_timesteps: 30000
+  policy: CnnPolicy
+  policy_kwargs: &benchmark_atari_policy_kwargs
+    features_extractor_class: {class: sb3_icopro.common.torch_layers.SmallAtariCNN, call: false}
+  steps_per_iteration: 2000
+  segment_length: 25
+  queries_per_iteration: 20
+  propagation_recent_iterations: 5
+  n_steps: 1
+  gradient_steps: 100
+  batch_size: 128
+  learning_rate: !!float 1e-4
+  buffer_size: 30000
+  labeled_buffer_size: 20000
+  max_labels: 500
+  labeler:
+    class: sb3_icopro.labelers.OracleLabeler
+    kwargs:
+      model: {class: sb3_icopro.experts.pong.PongExpert}
+      corrections_per_segment: 1
+
+# freeway: FreewayNoFrameskip-v4, the same preprocessing and network; 2048-step iterations (about one game each);
+# 30,720 steps, 1,000 labels.
+sb3_icopro/BenchmarkFreeway-v4:
+  env_wrapper:
+    - sb3_icopro.envs.atari.AtariProxyWrapper: {ram_in_info: true}
+  eval_env_wrapper:
+    - sb3_icopro.envs.atari.AtariProxyWrapper: {terminal_on_life_loss: false, ram_in_info: true}
+  frame_stack: 4
+  n_timesteps: 30720
+  policy: CnnPolicy
+  policy_kwargs: *benchmark_atari_policy_kwargs
+  steps_per_iteration: 2048
+  segment_length: 25
+  queries_per_iteration: 20
+  propagation_recent_iterations: 5
+  n_steps: 1
+  gradient_steps: 100
+  batch_size: 128
+  learning_rate: !!float 1e-4
+  buffer_size: 30000
+  labeled_buffer_size: 20000
+  max_labels: 1000
+  labeler:
+    class: sb3_icopro.labelers.OracleLabeler
+    kwargs:
+      model: {class: sb3_icopro.experts.freeway.FreewayExpert}
+      corrections_per_segment: 1
