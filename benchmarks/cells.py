@@ -32,7 +32,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
 import run
-from tasks import ALGOS, LABELER_AS_POLICY, LABELERS, MODES, TASKS, algo_kwargs, make_labeler, policy_of
+from tasks import ALGOS, LABELER_AS_POLICY, LABELERS, MODES, TASKS
 
 from sb3_icopro.envs import TRUE_REWARD_KEY
 
@@ -173,20 +173,13 @@ def describe_env(venv: VecEnv, steps: int = ROLLOUT_STEPS) -> dict[str, Any]:
 
 def build_cell(task_name: str, algo_name: str, labeler: str, n_actions: int) -> dict[str, Any]:
     """What ``run.run_one`` builds for one run of the cell (seed :data:`SEED`, budget :data:`BUDGET`)."""
-    task = TASKS[task_name]
     if algo_name == LABELER_AS_POLICY:
         epsilon = 0.3 if labeler == "noisy" else 0.0
-        policy = run.EpsilonExpert(task.make_expert("policy"), n_actions, epsilon, SEED)
+        policy = run.EpsilonExpert(TASKS[task_name].make_expert("policy"), n_actions, epsilon, SEED)
         return {"class": qualified_name(run.EpsilonExpert), "policy": describe(policy)}
-    algo = ALGOS[algo_name]
-    kwargs = algo_kwargs(task, algo)
-    if algo.uses_labels:
-        kwargs.update(labeler=make_labeler(labeler, task.make_expert("labeler"), n_actions, seed=SEED), max_labels=BUDGET)
-    return {
-        "class": qualified_name(algo.cls),
-        "policy": describe(policy_of(task, algo)),
-        "arguments": constructor_arguments(algo.cls, {**kwargs, "seed": SEED}),
-    }
+    spec = run.RunSpec(task_name, algo_name, labeler, BUDGET, SEED, "full")
+    cls, model_policy, kwargs = run.model_arguments(spec, n_actions)
+    return {"class": qualified_name(cls), "policy": describe(model_policy), "arguments": constructor_arguments(cls, kwargs)}
 
 
 def mode_runs() -> dict[str, list[str]]:

@@ -4,11 +4,11 @@
     python benchmarks/cost.py --task pong --iterations 3 --out benchmarks/results/cost_pong.json
     python benchmarks/cost.py --task pong --iterations 2 --compare-buffers --out benchmarks/results/cost_pong_buffers.json
 
-The task's own ICoPro settings are used (benchmarks/tasks.py), with a fixed number of propagation gradient steps.
-Both are measured by this one command, one after the other, each in a fresh process (so each peak memory is its
-own). DQN is
-configured to collect the same iterations (``train_freq = steps_per_iteration``) and make the same gradient steps
-per iteration as ICoPro's propagation phase; ICoPro's finetune phase comes on top and is reported apart.
+The task's own ICoPro settings are used (its entry in zoo_configs/icopro.yml, see benchmarks/tasks.py), with a fixed
+number of propagation gradient steps. Both are measured by this one command, one after the other, each in a fresh
+process (so each peak memory is its own). DQN is configured to collect the same iterations
+(``train_freq = steps_per_iteration``) and make the same gradient steps per iteration as ICoPro's propagation phase;
+ICoPro's finetune phase comes on top and is reported apart.
 
 ``--replay-buffer`` picks the replay buffer of both: ``sb3`` (SB3's ``NStepReplayBuffer``, the default) or
 ``frames`` (:class:`~sb3_icopro.common.frame_buffer.FrameStackReplayBuffer`, image tasks only).
@@ -39,7 +39,7 @@ from stable_baselines3.common.buffers import NStepReplayBuffer
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
 from run import commit_hash, write_report
-from tasks import TASKS
+from tasks import ALGOS, TASKS, algo_kwargs, policy_of
 
 from sb3_icopro import ICoPro, OracleLabeler
 from sb3_icopro.common.frame_buffer import FrameStackReplayBuffer
@@ -88,11 +88,13 @@ def measure(
     if torch_threads is not None:
         th.set_num_threads(torch_threads)
     task = TASKS[task_name]
-    params = task.hyperparams
+    params = algo_kwargs(task, ALGOS["icopro"])  # the task's zoo entry for ICoPro
+    policy = policy_of(task, ALGOS["icopro"])
+    policy_kwargs = params.pop("policy_kwargs", None)
     steps = params["steps_per_iteration"]
     common: dict[str, Any] = dict(learning_rate=1e-4, batch_size=128, gamma=0.99, seed=seed, buffer_size=params["buffer_size"])
-    if task_encoder and task.policy_kwargs:
-        common["policy_kwargs"] = task.policy_kwargs
+    if task_encoder and policy_kwargs:
+        common["policy_kwargs"] = policy_kwargs
     if replay_buffer == "frames":
         common["replay_buffer_class"] = FrameStackReplayBuffer
         common["replay_buffer_kwargs"] = dict(n_stack=4, n_steps=params["n_steps"], gamma=0.99)
@@ -103,11 +105,11 @@ def measure(
     if algo == "icopro":
         kwargs = {**params, "gradient_steps": gradient_steps, **common}
         labeler = OracleLabeler(task.make_expert("labeler"))
-        model: Any = ICoPro(task.policy, task.make_env(seed, True), labeler=labeler, **kwargs)
+        model: Any = ICoPro(policy, task.make_env(seed, True), labeler=labeler, **kwargs)
         timed(model, PHASES, seconds, cpu_seconds)
     else:
         model = DQN(
-            task.policy,
+            policy,
             task.make_env(seed, True),
             train_freq=(steps, "step"),
             gradient_steps=gradient_steps,

@@ -33,7 +33,17 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
-from tasks import ALGORITHM_NAMES, ALGOS, LABELER_AS_POLICY, LABELERS, MODES, TASKS, algo_kwargs, make_labeler, policy_of
+from tasks import (
+    ALGORITHM_NAMES,
+    ALGOS,
+    LABELER_AS_POLICY,
+    LABELERS,
+    MODES,
+    TASKS,
+    algo_kwargs,
+    make_labeler,
+    policy_of,
+)
 
 FIELDS = [
     "task",
@@ -146,6 +156,17 @@ def evaluate(act: Any, venv: Any, n_episodes: int) -> tuple[float, float, float]
     return float(np.mean(true_returns)), float(np.std(true_returns)), float(np.mean(proxy_returns))
 
 
+def model_arguments(spec: RunSpec, n_actions: int) -> tuple[type, Any, dict[str, Any]]:
+    """The class, policy and constructor arguments (the env aside) of a trained run: its zoo entry's, the
+    algorithm's overrides, the run's labeler, label budget and seed."""
+    task, algo = TASKS[spec.task], ALGOS[spec.algo]
+    kwargs = algo_kwargs(task, algo)
+    if algo.uses_labels:
+        labeler = make_labeler(task, algo, spec.labeler, n_actions, seed=spec.seed)
+        kwargs.update(labeler=labeler, max_labels=spec.budget)
+    return algo.cls, policy_of(task, algo), {**kwargs, "seed": spec.seed}
+
+
 def run_one(spec: RunSpec) -> list[dict[str, Any]]:
     """Train one run, evaluating the greedy policy on the true reward every ``eval_every`` env steps."""
     import torch as th
@@ -189,12 +210,8 @@ def run_one(spec: RunSpec) -> list[dict[str, Any]]:
             row(env_steps, 0, 0, policy.act)
         return rows
 
-    algo = ALGOS[spec.algo]
-    kwargs = algo_kwargs(task, algo)
-    if algo.uses_labels:
-        labeler = make_labeler(spec.labeler, task.make_expert("labeler"), n_actions, seed=spec.seed)
-        kwargs.update(labeler=labeler, max_labels=spec.budget)
-    model = algo.cls(policy_of(task, algo), task.make_env(spec.seed, True), seed=spec.seed, **kwargs)
+    cls, model_policy, kwargs = model_arguments(spec, n_actions)
+    model = cls(model_policy, task.make_env(spec.seed, True), **kwargs)
     if spec.log_folder is not None:
         # SB3's CSV logger: one row per iteration for ICoPro and its baselines, with the diagnostics/ keys.
         from stable_baselines3.common.logger import configure

@@ -160,11 +160,10 @@ def test_gpu_script_runs_on_a_cpu_with_a_tiny_budget(tmp_path):
 
 def test_every_cell_builds_what_the_snapshot_says():
     """Each task x algorithm x labeler builds the model, env, labeler and evaluation of tests/data/benchmark_cells.json
-    (written at commit 7875b37), so the results in docs/results.md stay reproducible; after a deliberate change,
-    rewrite it with ``python benchmarks/cells.py --out tests/data/benchmark_cells.json`` and say why in the commit."""
-    import cells
-
-    expected = json.loads((pathlib.Path(__file__).parent / "data" / "benchmark_cells.json").read_text())
-    actual = json.loads(cells.dumps(cells.snapshot()))
-    assert len(actual["cells"]) == 300
-    assert cells.differences(expected, actual) == []
+    (written at commit 7875b37, before the settings moved to zoo_configs/), so the results in docs/results.md stay
+    reproducible; after a deliberate change, rewrite it with ``python benchmarks/cells.py --out
+    tests/data/benchmark_cells.json`` and say why in the commit. In a process of its own: importing rl-zoo3, as other
+    tests do, replaces gymnasium's TimeLimit, which the benchmark's envs never had."""
+    snapshot = pathlib.Path(__file__).parent / "data" / "benchmark_cells.json"
+    assert len(json.loads(snapshot.read_text())["cells"]) == 300
+    assert "all 300 cells as in" in run(str(BENCHMARKS / "cells.py"), "--check", str(snapshot))
