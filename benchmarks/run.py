@@ -3,9 +3,11 @@
     python benchmarks/run.py --mode quick --out benchmarks/results/quick.csv
     python benchmarks/run.py --mode full --tasks highway-fast --jobs 2
     python benchmarks/run.py --mode full --ray-address auto      # on a Ray cluster (pip install ray)
+    python benchmarks/run.py --mode full --tasks pong --commands # the python -m sb3_icopro.train command of each run
 
 Finished runs found in the CSV are skipped, so an interrupted benchmark resumes where it stopped; rows of a run that
-did not finish are dropped and the run is made again.
+did not finish are dropped and the run is made again. The settings of each task are its entries in zoo_configs/
+(benchmarks/tasks.py).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import json
 import os
 import pathlib
 import resource
+import shlex
 import shutil
 import subprocess
 import sys
@@ -41,6 +44,7 @@ from tasks import (
     MODES,
     TASKS,
     algo_kwargs,
+    labeler_spec,
     make_labeler,
     policy_of,
 )
@@ -165,6 +169,45 @@ def model_arguments(spec: RunSpec, n_actions: int) -> tuple[type, Any, dict[str,
         labeler = make_labeler(task, algo, spec.labeler, n_actions, seed=spec.seed)
         kwargs.update(labeler=labeler, max_labels=spec.budget)
     return algo.cls, policy_of(task, algo), {**kwargs, "seed": spec.seed}
+
+
+def python_literal(value: Any) -> str:
+    """``value`` as a Python expression with double-quoted strings (rl-zoo3 evaluates ``-params`` values), so that a
+    shell quotes the whole of it in single quotes."""
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{json.dumps(key)}: {python_literal(item)}" for key, item in value.items()) + "}"
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(python_literal(item) for item in value) + "]"
+    if isinstance(value, str):
+        return json.dumps(value)
+    return repr(value)
+
+
+def train_command(spec: RunSpec, n_actions: int) -> list[str] | None:
+    """The ``python -m sb3_icopro.train`` command line that trains the run's model (``None`` for the labeler's own
+    policy, which is not trained): the task's zoo entry, with ``-params`` for what the run changes in it.
+
+    It builds the run's model, env and labeler, and trains the same network, bit for bit, with one torch thread as
+    here (``tests/test_benchmarks.py``). Only the evaluations differ: rl-zoo3's run on its own evaluation env, at the
+    env step that ends an iteration's collection, before that iteration's training; this harness's after it.
+    """
+    if spec.algo == LABELER_AS_POLICY:
+        return None
+    task, algo = TASKS[spec.task], ALGOS[spec.algo]
+    entry = task.entry(algo.config)
+    command = ["python", "-m", "sb3_icopro.train", "--algo", algo.config, "--env", task.env_id]
+    command += ["-conf", f"zoo_configs/{algo.config}.yml", "--seed", str(spec.seed), "--num-threads", "1"]
+    if task.timesteps[spec.mode] != task.timesteps["full"]:
+        command += ["-n", str(task.timesteps[spec.mode])]
+    command += ["--eval-freq", str(task.eval_every[spec.mode]), "--eval-episodes", str(task.eval_episodes[spec.mode])]
+    params = dict(algo.kwargs)
+    if algo.uses_labels and spec.budget != entry.get("max_labels"):
+        params["max_labels"] = spec.budget
+    if algo.uses_labels and spec.labeler != "expert":
+        params["labeler"] = labeler_spec(task, algo, spec.labeler, n_actions, spec.seed)
+    if params:
+        command += ["-params", *(f"{key}:{python_literal(value)}" for key, value in params.items())]
+    return command
 
 
 def run_one(spec: RunSpec) -> list[dict[str, Any]]:
@@ -326,6 +369,21 @@ def execute(specs: list[RunSpec], jobs: int, ray_address: str | None) -> Iterato
             yield future.result()
 
 
+def print_commands(specs: list[RunSpec]) -> None:
+    """Print each run's :func:`train_command`, shell-quoted."""
+    n_actions: dict[str, int] = {}
+    for spec in specs:
+        if spec.task not in n_actions:
+            env = TASKS[spec.task].make_env(0, False)
+            n_actions[spec.task] = int(env.action_space.n)  # type: ignore[attr-defined]
+            env.close()
+        command = train_command(spec, n_actions[spec.task])
+        if command is None:
+            print(f"# {'/'.join(spec.key)}: not trained (the labeler's own policy)")
+        else:
+            print(f"# {'/'.join(spec.key)}\n{shlex.join(command)}")
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--mode", choices=MODES, default="quick")
@@ -343,6 +401,11 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="parallel runs on this machine")
     parser.add_argument("--ray-address", default=None, help="run on a Ray cluster: ray.init(address=...)")
+    parser.add_argument(
+        "--commands",
+        action="store_true",
+        help="print the python -m sb3_icopro.train command that trains each run's model, and run nothing",
+    )
     args = parser.parse_args(argv)
 
     defaults = {
@@ -359,6 +422,9 @@ def main(argv: list[str] | None = None) -> None:
 
     logs = args.logs or out.with_name(f"{out.stem}_logs")
     specs = matrix(args.mode, tasks, args.algos, labelers, budgets, seeds, str(logs))
+    if args.commands:
+        print_commands(specs)
+        return
     todo = prepare_csv(out, specs)
     print(f"{len(specs)} runs in the matrix, {len(specs) - len(todo)} already finished in {out}, {len(todo)} to run")
     from tqdm.rich import tqdm

@@ -7,6 +7,8 @@ import pathlib
 import subprocess
 import sys
 
+import pytest
+
 BENCHMARKS = pathlib.Path(__file__).resolve().parent.parent / "benchmarks"
 sys.path.insert(0, str(BENCHMARKS))
 
@@ -167,3 +169,135 @@ def test_every_cell_builds_what_the_snapshot_says():
     snapshot = pathlib.Path(__file__).parent / "data" / "benchmark_cells.json"
     assert len(json.loads(snapshot.read_text())["cells"]) == 300
     assert "all 300 cells as in" in run(str(BENCHMARKS / "cells.py"), "--check", str(snapshot))
+
+
+# ------------------------------------------------------------------------- the same runs through the command line
+def _zoo_manager(command: list[str], log_folder: pathlib.Path):
+    """rl-zoo3's experiment manager as ``python -m sb3_icopro.train`` sets it up from ``command`` (run.py's
+    train_command), with the hyperparameters read and preprocessed."""
+    import argparse
+
+    from rl_zoo3.utils import StoreDict
+
+    from sb3_icopro.zoo.experiment import ICoProExperimentManager
+
+    parser = argparse.ArgumentParser()
+    for flag in ("--algo", "--env", "-conf"):
+        parser.add_argument(flag)
+    for flag in ("--seed", "--num-threads", "-n", "--eval-freq", "--eval-episodes"):
+        parser.add_argument(flag, type=int, default=-1 if flag == "-n" else 0)
+    parser.add_argument("-params", nargs="+", action=StoreDict, default=None)
+    assert command[:3] == ["python", "-m", "sb3_icopro.train"]
+    args = parser.parse_args(command[3:])
+    manager = ICoProExperimentManager(
+        args,
+        args.algo,
+        args.env,
+        str(log_folder),
+        n_timesteps=args.n,
+        eval_freq=args.eval_freq,
+        n_eval_episodes=args.eval_episodes,
+        hyperparams=args.params,
+        config=str(BENCHMARKS.parent / args.conf),
+        seed=args.seed,
+        verbose=0,
+    )
+    hyperparams, _ = manager.read_hyperparameters()
+    model_kwargs, manager.env_wrapper, _, manager.vec_env_wrapper = manager._preprocess_hyperparams(hyperparams)
+    return manager, model_kwargs
+
+
+def _comparable(cls, policy, kwargs: dict) -> dict:
+    """What the model is built with, with rl-zoo3's constant learning-rate schedules as their value and the policy
+    resolved from its alias; printing (verbose) aside."""
+    import cells
+
+    if isinstance(policy, str):
+        policy = cls.policy_aliases[policy]
+    kwargs = {key: value for key, value in kwargs.items() if key != "verbose"}
+    if callable(kwargs.get("learning_rate")):
+        kwargs["learning_rate"] = kwargs["learning_rate"](1.0)
+    return {"policy": cells.describe(policy), **cells.constructor_arguments(cls, kwargs)}
+
+
+def _rollout(venv) -> str:
+    """The digest of a seeded rollout (benchmarks/cells.py); rl-zoo3's VecTransposeImage is left out, which the
+    benchmark's model adds itself."""
+    import cells
+    from stable_baselines3.common.vec_env import VecTransposeImage
+
+    return cells.describe_env(venv.venv if isinstance(venv, VecTransposeImage) else venv)["rollout_sha256"]
+
+
+@pytest.mark.parametrize("task_name", ["cartpole-zero", "highway-fast", "highway-fast-20k", "pong", "freeway"])
+def test_the_train_command_builds_what_the_benchmark_builds(task_name, tmp_path):
+    """For every trained cell of the task, ``run.py --commands``' command line makes rl-zoo3 build the model of the
+    benchmark's run (class, policy, every constructor argument, the labeler), for the same env steps, on the same
+    training and evaluation envs (the same seeded rollouts)."""
+    import run as harness
+    from tasks import ALGOS, LABELERS, TASKS
+
+    task = TASKS[task_name]
+    env = task.make_env(0, False)
+    n_actions = int(env.action_space.n)
+    env.close()
+    for algo_name in ALGOS:
+        for labeler in LABELERS:
+            spec = harness.RunSpec(task_name, algo_name, labeler, 700, 1, "full")
+            cls, policy, kwargs = harness.model_arguments(spec, n_actions)
+            command = harness.train_command(spec, n_actions)
+            assert command is not None
+            manager, zoo_kwargs = _zoo_manager(command, tmp_path)
+            zoo_policy = zoo_kwargs.pop("policy")
+            expected = _comparable(cls, policy, kwargs)
+            assert _comparable(cls, zoo_policy, {**zoo_kwargs, "seed": manager.seed}) == expected, command
+            assert manager.n_timesteps == task.timesteps["full"]
+    for training in (True, False):
+        zoo_env = manager.create_envs(1, eval_env=not training, no_log=True)
+        assert _rollout(zoo_env) == _rollout(task.make_env(manager.seed, training)), (task_name, training)
+    assert harness.train_command(harness.RunSpec(task_name, "labeler", "expert", 700, 1, "full"), n_actions) is None
+
+
+def test_the_train_command_trains_the_benchmarks_network(tmp_path):
+    """One cheap cell end to end: ``python -m sb3_icopro.train`` with the command ``run.py --commands`` prints for
+    it (cartpole-zero, icopro, expert, smoke mode: 1,000 steps) trains the benchmark's network, bit for bit, and
+    collects the same labels."""
+    import numpy as np
+    import torch as th
+
+    from sb3_icopro import ICoPro
+
+    printed = run(str(BENCHMARKS / "run.py"), "--mode", "smoke", "--algos", "icopro", "--commands")
+    (line,) = [line for line in printed.splitlines() if line.startswith("python -m sb3_icopro.train")]
+    assert "--env sb3_icopro/BenchmarkCartPoleZero-v1" in line and "-n 1000" in line and "max_labels:200" in line
+    command = line.split()
+    command[command.index("-conf") + 1] = str(BENCHMARKS.parent / command[command.index("-conf") + 1])  # from tmp_path
+    run("-m", "sb3_icopro.train", *command[3:], "-f", str(tmp_path / "logs"))
+    (cli_model,) = (tmp_path / "logs" / "icopro").glob("*/sb3_icopro-BenchmarkCartPoleZero-v1.zip")
+
+    # The benchmark's run, as run.py builds it, in a process of its own (one torch thread, as run.py sets).
+    bench_model = tmp_path / "bench.zip"
+    script = (
+        "import sys, torch; sys.path.insert(0, sys.argv[1]); torch.set_num_threads(1); import run; "
+        "spec = run.RunSpec('cartpole-zero', 'icopro', 'expert', 200, 0, 'smoke'); "
+        "cls, policy, kwargs = run.model_arguments(spec, 2); "
+        "model = cls(policy, run.TASKS['cartpole-zero'].make_env(0, True), **kwargs); "
+        "model.learn(run.TASKS['cartpole-zero'].timesteps['smoke']); model.save(sys.argv[2])"
+    )
+    run("-c", script, str(BENCHMARKS), str(bench_model))
+
+    ours, theirs = ICoPro.load(bench_model), ICoPro.load(cli_model)
+    assert ours.num_timesteps == theirs.num_timesteps == 1000 and ours.iteration == theirs.iteration == 2
+    for name in ("steps_per_iteration", "segment_length", "queries_per_iteration", "propagation_recent_iterations"):
+        assert getattr(ours, name) == getattr(theirs, name)
+    for name in ("n_steps", "buffer_size", "labeled_buffer_size", "max_labels", "finetune_max_epochs", "batch_size"):
+        assert getattr(ours, name) == getattr(theirs, name)
+    assert ours.lr_schedule(1.0) == theirs.lr_schedule(1.0)
+    for (key, tensor), (other_key, other) in zip(
+        ours.q_net.state_dict().items(), theirs.q_net.state_dict().items(), strict=True
+    ):
+        assert key == other_key and th.equal(tensor, other), key
+    n = len(ours.labeled_buffer)
+    assert n == len(theirs.labeled_buffer) > 0
+    for field in ("observations", "actions", "is_correction"):
+        assert np.array_equal(getattr(ours.labeled_buffer, field)[:n], getattr(theirs.labeled_buffer, field)[:n])
