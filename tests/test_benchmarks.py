@@ -301,3 +301,35 @@ def test_the_train_command_trains_the_benchmarks_network(tmp_path):
     assert n == len(theirs.labeled_buffer) > 0
     for field in ("observations", "actions", "is_correction"):
         assert np.array_equal(getattr(ours.labeled_buffer, field)[:n], getattr(theirs.labeled_buffer, field)[:n])
+
+
+def test_the_documented_train_commands_are_those_of_benchmark_runs():
+    """Each ``python -m sb3_icopro.train`` command beside a table of docs/results.md (and in docs/zoo.md) is what
+    ``run.py --commands`` prints for a run of the benchmark, so the docs cannot drift from the configs."""
+    import itertools
+    import re
+    import shlex
+
+    import run as harness
+    from tasks import ALGOS, LABELERS, TASKS
+
+    docs = BENCHMARKS.parent / "docs"
+    documented = []
+    for page in ("results.md", "zoo.md"):
+        text = re.sub(r"\\\n\s*", "", (docs / page).read_text())  # continuation lines joined
+        for line in text.splitlines():
+            if re.match(r"^(\.venv/bin/)?python -m sb3_icopro\.train .*--env sb3_icopro/Benchmark", line):
+                tokens = shlex.split(line.split("  #")[0])
+                documented.append(["python", *tokens[1:]])
+    assert len(documented) >= 8
+    commands = set()
+    for task_name, task in TASKS.items():
+        env = task.make_env(0, False)
+        n_actions = int(env.action_space.n)
+        env.close()
+        budgets = {task.entry()["max_labels"], 500, 1000}
+        for mode, algo, labeler, budget in itertools.product(("full", "long"), ALGOS, LABELERS, budgets):
+            command = harness.train_command(harness.RunSpec(task_name, algo, labeler, budget, 0, mode), n_actions)
+            commands.add(shlex.join(command or []))
+    for command in documented:
+        assert shlex.join(command) in commands, shlex.join(command)
