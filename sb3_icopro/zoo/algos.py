@@ -14,7 +14,6 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_icopro import PVP, RLIF, DQfD, ICoPro
-from sb3_icopro.zoo.optimize import register_samplers
 
 ALGOS: dict[str, type[BaseAlgorithm]] = {"icopro": ICoPro, "pvp": PVP, "rlif": RLIF, "dqfd": DQfD}
 """``--algo`` name -> class; each has ``zoo_configs/<name>.yml``. New algorithms add themselves here."""
@@ -39,7 +38,11 @@ def register_algos(algos: Mapping[str, type[BaseAlgorithm]] | None = None) -> No
     ``rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER`` (and their converter to ``HYPERPARAMS_CONVERTER``).
     """
     algos = ALGOS if algos is None else algos
+    # rl-zoo3 and optuna are imported here, not with this module: importing rl-zoo3 replaces gymnasium's TimeLimit
+    # by its own, which code that only builds envs and models (e.g. benchmarks/tasks.py) must not get.
     importlib.import_module("rl_zoo3.exp_manager")
+    from sb3_icopro.zoo.optimize import register_samplers
+
     register_samplers()
     tables = {
         id(module.ALGOS): module.ALGOS
