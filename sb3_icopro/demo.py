@@ -16,6 +16,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 
 from sb3_icopro import ICoPro, OracleLabeler
+from sb3_icopro.cli import add_version_flag
 from sb3_icopro.envs import ProxyRewardWrapper, zero_reward
 from sb3_icopro.experts import CartPoleExpert
 
@@ -37,6 +38,7 @@ def true_return(model: object, n_episodes: int, seed: int) -> tuple[float, float
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_version_flag(parser)
     parser.add_argument("--timesteps", type=int, default=5000, help="env steps of each run")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--eval-episodes", type=int, default=10)

@@ -2,7 +2,7 @@
 
     python -m sb3_icopro.enjoy --algo icopro --env sb3_icopro/CartPoleZeroProxy-v1 -f logs --no-render -n 2000
 
-Every rl-zoo3 ``enjoy`` flag works. Three differences from rl-zoo3's own run:
+Every rl-zoo3 ``enjoy`` flag works, and ``--version`` prints this package's version. Three differences from rl-zoo3's own run:
 
 - models are loaded only to act (:func:`~sb3_icopro.zoo.algos.load_for_acting`): no replay or labeled buffer is
   allocated and no label is read;
@@ -22,6 +22,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
 
 import sb3_icopro.envs  # noqa: F401  (registers the sb3_icopro/... ids)
+from sb3_icopro.cli import zoo_script_argv
 from sb3_icopro.envs.proxy import TRUE_EPISODE_RETURN_KEY
 from sb3_icopro.zoo.algos import ALGOS, acting_class, register_algos
 from sb3_icopro.zoo.experiment import EVAL_ENV_WRAPPER_KEY, replaced
@@ -91,9 +92,9 @@ def _test_env_with_true_returns(*args: Any, **kwargs: Any) -> VecEnv:
 
 def main(argv: list[str] | None = None) -> None:
     """Run rl-zoo3's enjoy on ``argv`` (default: the command line)."""
+    arguments = zoo_script_argv(argv)
     enjoy = _import_rl_zoo3_enjoy()
     register_algos({name: acting_class(algo_class) for name, algo_class in ALGOS.items()})
-    arguments = sys.argv if argv is None else [sys.argv[0], *argv]
     with (
         replaced(sys, "argv", arguments),
         replaced(enjoy, "get_saved_hyperparams", _saved_hyperparams_for_eval),

@@ -23,6 +23,7 @@ from collections.abc import Sequence
 
 import uvicorn
 
+from sb3_icopro.cli import add_version_flag
 from sb3_icopro.labelers.store import LabelStore, LabelStoreError
 from sb3_icopro.web.app import create_app, new_token
 from sb3_icopro.web.batch import PendingBatch
@@ -36,6 +37,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         prog="python -m sb3_icopro.label_server",
         description="Serve a web labeler's run directory: its stored answers and its pending batch.",
     )
+    add_version_flag(parser)
     parser.add_argument("run_dir", type=pathlib.Path, help="the WebLabeler's run_dir")
     parser.add_argument("--store", type=pathlib.Path, default=None, help="label store (default: from RUN_DIR/labeler.json)")
     parser.add_argument("--run-id", default=None, help="run to show (default: from RUN_DIR/labeler.json or the pending batch)")
