@@ -13,6 +13,7 @@ COMMAND_LINES = [
     "sb3_icopro.enjoy",
     "sb3_icopro.label_server",
     "sb3_icopro.demo",
+    "sb3_icopro.configs",
 ]
 
 

@@ -9,13 +9,13 @@ What it adds:
   ``env_wrapper`` (for Atari: no life loss as terminal in evaluation, as in the reference);
 - evaluations report ``eval/mean_true_reward`` (:class:`~sb3_icopro.callbacks.TrueRewardEvalCallback`) and
   training logs ``rollout/ep_true_rew_mean`` (:class:`~sb3_icopro.callbacks.TrueRewardLoggerCallback`);
-- without ``-conf``, an algorithm of :data:`~sb3_icopro.zoo.algos.ALGOS` reads ``zoo_configs/<algo>.yml``.
+- without ``-conf``, an algorithm of :data:`~sb3_icopro.zoo.algos.ALGOS` reads ``<algo>.yml`` of the package's
+  zoo configs (:data:`sb3_icopro.configs.CONFIG_DIR`: the repository's ``zoo_configs/``, packaged in the wheel).
 """
 
 from __future__ import annotations
 
 import contextlib
-import pathlib
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -29,12 +29,11 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_icopro.callbacks import TrueRewardEvalCallback, TrueRewardLoggerCallback
+from sb3_icopro.configs import CONFIG_DIR as CONFIG_DIR  # re-exported: the folder the defaults come from
+from sb3_icopro.configs import config_path
 from sb3_icopro.labelers import LabelerCallback
 from sb3_icopro.zoo.algos import ALGOS, register_algos
 from sb3_icopro.zoo.specs import build_from_spec
-
-CONFIG_DIR = pathlib.Path(__file__).resolve().parents[2] / "zoo_configs"
-"""The repository's ``zoo_configs/`` (present in a source checkout)."""
 
 EVAL_ENV_WRAPPER_KEY = "eval_env_wrapper"
 
@@ -72,9 +71,8 @@ class ICoProExperimentManager(ExperimentManager):
         super().__init__(*args, **kwargs)
         if self.algo in ALGOS and self.algo not in rl_zoo3.utils.ALGOS:
             register_algos()
-        default = CONFIG_DIR / f"{self.algo}.yml"
-        if kwargs.get("config") is None and self.algo in ALGOS and default.is_file():
-            self.config = str(default)
+        if kwargs.get("config") is None and self.algo in ALGOS:
+            self.config = str(config_path(self.algo))
         if self.optimize_hyperparameters and self.algo not in HYPERPARAMS_SAMPLER:
             raise ValueError(
                 f"rl-zoo3 has no hyperparameter sampler for {self.algo!r}: add one to "
