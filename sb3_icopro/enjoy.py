@@ -78,8 +78,13 @@ class VecTrueReturnPrinter(VecEnvWrapper):
         super().close()
 
 
+# rl-zoo3's own functions, kept here because sb3_icopro.record_video puts the two below in their place.
+_get_saved_hyperparams = rl_zoo3.utils.get_saved_hyperparams
+_create_test_env = rl_zoo3.utils.create_test_env
+
+
 def _saved_hyperparams_for_eval(*args: Any, **kwargs: Any) -> tuple[dict[str, Any], str | None]:
-    hyperparams, stats_path = rl_zoo3.utils.get_saved_hyperparams(*args, **kwargs)
+    hyperparams, stats_path = _get_saved_hyperparams(*args, **kwargs)
     if hyperparams.get(EVAL_ENV_WRAPPER_KEY) is not None:
         hyperparams["env_wrapper"] = hyperparams[EVAL_ENV_WRAPPER_KEY]
     hyperparams.pop(EVAL_ENV_WRAPPER_KEY, None)
@@ -87,7 +92,7 @@ def _saved_hyperparams_for_eval(*args: Any, **kwargs: Any) -> tuple[dict[str, An
 
 
 def _test_env_with_true_returns(*args: Any, **kwargs: Any) -> VecEnv:
-    return VecTrueReturnPrinter(rl_zoo3.utils.create_test_env(*args, **kwargs))
+    return VecTrueReturnPrinter(_create_test_env(*args, **kwargs))
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -11,6 +11,7 @@ import sb3_icopro
 COMMAND_LINES = [
     "sb3_icopro.train",
     "sb3_icopro.enjoy",
+    "sb3_icopro.record_video",
     "sb3_icopro.label_server",
     "sb3_icopro.demo",
     "sb3_icopro.configs",
