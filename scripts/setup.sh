@@ -15,7 +15,7 @@ fi
 TORCH_VERSION=$(.venv/bin/python -c "import torch; print(torch.__version__.split('+')[0])" 2>/dev/null)
 # Keep whatever torch is installed: a constraint stops any dependency from upgrading it.
 echo "torch==${TORCH_VERSION}" > .venv/torch-constraint.txt
-$PIP install --quiet -c .venv/torch-constraint.txt -e ".[envs,zoo,web,bench,tests]" 2>&1 | grep -v "^WARNING: Location" || true
+$PIP install --quiet -c .venv/torch-constraint.txt -e ".[envs,zoo,web,bench,tests,docs]" 2>&1 | grep -v "^WARNING: Location" || true
 # The web labeler's browser test drives Debian's Chromium through Playwright (Playwright downloads no browser).
 if ! command -v chromium >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
   (apt-get update -qq && apt-get install -y -qq chromium >/dev/null) || echo "chromium could not be installed: the browser test will be skipped"

@@ -124,7 +124,7 @@ class LabeledBuffer:
     ) -> np.ndarray:
         """Append labels; all or nothing.
 
-        :param observations: (N, *obs_shape) labeled states, raw as the environment buffer stores them
+        :param observations: ``(N, *obs_shape)`` labeled states, raw as the environment buffer stores them
         :param actions: (N,) corrective actions
         :param agent_actions: (N,) what the agent did there (-1 when unknown)
         :param is_correction: (N,) True for a correction, False for an "all good" label

@@ -47,7 +47,7 @@ def observations_at(
     :param positions: (N,) buffer positions
     :param env_indices: (N,) env columns, one env column for all, or ``slice(None)`` for every env (then the
         result has an env axis after the positions axis)
-    :return: (N, *obs_shape) observations, (N, n_envs, *obs_shape) for ``slice(None)``, or a dict of them
+    :return: ``(N, *obs_shape)`` observations, ``(N, n_envs, *obs_shape)`` for ``slice(None)``, or a dict of them
     """
     positions = np.asarray(positions)
     if positions.ndim != 1:
