@@ -10,6 +10,8 @@ import urllib.parse
 
 import pytest
 
+pytestmark = pytest.mark.slow  # a Sphinx build: 15-20 s of CPU, a minute on a busy machine
+
 DOCS = pathlib.Path(__file__).resolve().parent.parent / "docs"
 
 
