@@ -1,4 +1,5 @@
-"""A user's install: the wheel built from this checkout, in a fresh virtual environment, runs the README's commands.
+"""A user's install: the wheel built from this checkout, in a fresh virtual environment, runs the README's train,
+enjoy and record_video commands.
 
 The fresh environment sees torch and the other dependencies of the environment running the tests through a ``.pth``
 file, so nothing is downloaded. Paths that a ``.pth`` file adds are not scanned for ``.pth`` files themselves, so the
@@ -95,7 +96,7 @@ def test_the_readme_commands_run_from_the_installed_wheel(fresh_python, tmp_path
     enjoy = readme_command(".venv/bin/python -m sb3_icopro.enjoy --algo icopro")
     assert "mean true return" in run([*python, *enjoy[1:], "-n", "300"], cwd=tmp_path)
 
-    common = ["--algo", "icopro", "--env", "sb3_icopro/CartPoleZeroProxy-v1", "-f", "logs"]
-    run([*python, "-m", "sb3_icopro.record_video", *common, "-n", "30", "-o", "videos"], cwd=tmp_path)
+    record_video = readme_command(".venv/bin/python -m sb3_icopro.record_video --algo icopro")
+    run([*python, *record_video[1:], "-n", "30", "-o", "videos"], cwd=tmp_path)
     assert len(list((tmp_path / "videos").glob("*.mp4"))) == 1
     assert run([*python, "-m", "sb3_icopro.train", "--version"]) == f"sb3-icopro {sb3_icopro.__version__}\n"
