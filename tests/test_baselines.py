@@ -159,3 +159,62 @@ def test_dqfd_loss_by_hand():
     for name, value in expected_td.items():
         assert th.isclose(terms[name], value)
     assert np.isclose(terms["label_margin_loss"].item(), expected_margin, rtol=1e-5)
+
+
+# DQN's keywords ----------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize(("keyword", "value"), [("train_freq", 4), ("target_update_interval", 500)])
+def test_dqn_keywords_the_iteration_replaces_are_clear_errors(algo, keyword, value, tmp_path):
+    message = rf"{algo.__name__} .*: set steps_per_iteration.* instead of {keyword} \(got {keyword}={value}\)"
+    with pytest.raises(ValueError, match=message):
+        algo("MlpPolicy", cartpole_zero_proxy(), **{keyword: value})
+    small(algo, steps_per_iteration=100).save(tmp_path / "model.zip")
+    with pytest.raises(ValueError, match=message):
+        algo.load(tmp_path / "model.zip", **{keyword: value})
+
+
+def test_every_dqn_keyword_is_taken_or_named_in_the_error():
+    """Each of SB3 DQN's constructor keywords is a CorrectiveDQN keyword; those the iteration replaces are listed."""
+    import inspect
+
+    from stable_baselines3 import DQN
+
+    from sb3_icopro.common.corrective_dqn import REPLACED_DQN_KEYWORDS, CorrectiveDQN
+
+    ours = inspect.signature(CorrectiveDQN.__init__).parameters
+    assert set(inspect.signature(DQN.__init__).parameters) <= set(ours)
+    assert set(REPLACED_DQN_KEYWORDS) == {"train_freq", "target_update_interval"}
+    assert all(ours[name].default is None for name in REPLACED_DQN_KEYWORDS)
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_no_dead_target_update_interval(algo, tmp_path):
+    model = small(algo, steps_per_iteration=100)
+    assert not hasattr(model, "target_update_interval")
+    model.target_update_interval = 10_000  # as DQN's __init__ left it in models saved by sb3-icopro 0.1.0
+    model.save(tmp_path / "model.zip")
+    loaded = algo.load(tmp_path / "model.zip", env=cartpole_zero_proxy())
+    assert not hasattr(loaded, "target_update_interval")
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize(("buffer_size", "n_envs", "steps_per_iteration"), [(250, 1, 125), (500, 2, 250), (1500, 3, 750)])
+def test_default_iteration_fits_a_small_buffer(algo, buffer_size, n_envs, steps_per_iteration):
+    """As SB3's own tests build a DQN: a small buffer, learning_starts=100, no other setting."""
+    from stable_baselines3.common.env_util import make_vec_env
+
+    env = make_vec_env(cartpole_zero_proxy, n_envs=n_envs)
+    kwargs = {"n_steps": 1} if algo is RLIF else {"finetune_max_epochs": 5} if issubclass(algo, ICoPro) else {}
+    model = algo("MlpPolicy", env, buffer_size=buffer_size, learning_starts=100, labeler=alternating_labeler(), **kwargs)
+    assert model.steps_per_iteration == steps_per_iteration
+    model.learn(2 * steps_per_iteration)
+    assert model.iteration == 2 and len(model.labeled_buffer) > 0
+
+
+def test_default_iteration_of_a_large_buffer_and_what_a_too_small_one_says():
+    assert ICoPro("MlpPolicy", cartpole_zero_proxy(), buffer_size=2000).steps_per_iteration == 1000
+    assert ICoPro("MlpPolicy", cartpole_zero_proxy()).steps_per_iteration == 1000
+    with pytest.raises(ValueError, match=r"buffer_size \(500\) must exceed steps_per_iteration \(1000\).*e\.g\. to 250"):
+        ICoPro("MlpPolicy", cartpole_zero_proxy(), buffer_size=500, steps_per_iteration=1000)
+    with pytest.raises(ValueError, match=r"buffer_size \(1\) is too small for 1 envs.*buffer_size >= 2"):
+        ICoPro("MlpPolicy", cartpole_zero_proxy(), buffer_size=1)

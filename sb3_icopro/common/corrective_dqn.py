@@ -20,6 +20,7 @@ from gymnasium import spaces
 from stable_baselines3 import DQN
 from stable_baselines3.common.buffers import NStepReplayBuffer, ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import (
     GymEnv,
@@ -30,7 +31,7 @@ from stable_baselines3.common.type_aliases import (
     TrainFreq,
     TrainFrequencyUnit,
 )
-from stable_baselines3.common.utils import polyak_update
+from stable_baselines3.common.utils import LinearSchedule, get_parameters_by_name, polyak_update
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.dqn.policies import CnnPolicy, DQNPolicy, MlpPolicy, MultiInputPolicy
 from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
@@ -48,6 +49,46 @@ from sb3_icopro.labelers.base import Correction, Labeler, LabelSink, Query, vali
 SelfCorrectiveDQN = TypeVar("SelfCorrectiveDQN", bound="CorrectiveDQN")
 
 LABELED_BUFFER_ENTRY = "labeled_buffer.npz"
+
+DEFAULT_STEPS_PER_ITERATION = 1000
+"""Env steps per iteration when ``steps_per_iteration`` is not given (and the replay buffer holds two of them)."""
+
+REPLACED_DQN_KEYWORDS = {
+    "train_freq": ("trains once per iteration of `steps_per_iteration` env steps", "steps_per_iteration"),
+    "target_update_interval": (
+        "copies Q into the target network once per iteration, in train()",
+        "steps_per_iteration (and tau for a soft copy)",
+    ),
+}
+"""SB3 DQN keywords that the iteration schedule replaces (each must be left ``None``): why, and what to set instead."""
+
+
+def reject_replaced_dqn_keywords(algorithm: str, given: dict[str, Any]) -> None:
+    """Raise a ValueError naming the first of :data:`REPLACED_DQN_KEYWORDS` that ``given`` sets (not ``None``).
+
+    :param algorithm: the class name, for the message
+    :param given: keyword -> value, as passed by the user
+    """
+    for name, (reason, instead) in REPLACED_DQN_KEYWORDS.items():
+        if given.get(name) is not None:
+            raise ValueError(f"{algorithm} {reason}: set {instead} instead of {name} (got {name}={given[name]!r})")
+
+
+def default_steps_per_iteration(buffer_size: int, n_envs: int) -> int:
+    """:data:`DEFAULT_STEPS_PER_ITERATION`, or half the replay buffer when it is smaller than two such iterations,
+    rounded down to whole steps of every env.
+
+    :param buffer_size: the replay buffer's size, in transitions
+    :param n_envs: the number of envs
+    :raises ValueError: when the buffer cannot hold two steps of each env
+    """
+    per_env = min(DEFAULT_STEPS_PER_ITERATION, buffer_size // 2) // n_envs
+    if per_env < 1:
+        raise ValueError(
+            f"buffer_size ({buffer_size}) is too small for {n_envs} envs: it must hold at least two steps of each "
+            f"(buffer_size >= {2 * n_envs})"
+        )
+    return per_env * n_envs
 
 
 @dataclass
@@ -91,6 +132,7 @@ class CorrectiveDQN(DQN):
     :param tau: coefficient of the once-per-iteration target update (1.0, a hard copy, as in the reference)
     :param gamma: discount factor (reference 0.99)
     :param train_freq: must be left ``None``: an iteration is ``steps_per_iteration`` steps
+    :param target_update_interval: must be left ``None``: the target network is synchronised once per iteration
     :param gradient_steps: propagation minibatches per iteration; -1 (default, reference) makes one shuffled pass
         over the transitions of the last ``propagation_recent_iterations`` iterations; 0 is rejected
     :param replay_buffer_class: SB3 replay buffer class; by default
@@ -106,7 +148,8 @@ class CorrectiveDQN(DQN):
     :param exploration_final_eps: final epsilon (reference 0.001)
     :param max_grad_norm: gradient-norm clip of both phases (reference 50)
     :param steps_per_iteration: env steps collected per iteration, all envs together (reference: Atari 5000,
-        highway 1000); must be a multiple of the number of envs
+        highway 1000); must be a multiple of the number of envs. ``None`` (default): 1000, or half of a
+        ``buffer_size`` under 2000 (rounded down to a multiple of the number of envs), set in ``_setup_model``
     :param segment_length: T, steps per query segment (reference: Atari 25, highway 10)
     :param segment_alignment: how an episode's steps within an iteration are cut into segments: ``"start"``
         (default, sb3-icopro 0.1's cut) cuts from the episode's start, leaving out its last ``len % segment_length``
@@ -158,11 +201,12 @@ class CorrectiveDQN(DQN):
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
         n_steps: int = 20,
+        target_update_interval: int | None = None,
         exploration_fraction: float = 0.1,
         exploration_initial_eps: float = 0.001,
         exploration_final_eps: float = 0.001,
         max_grad_norm: float = 50.0,
-        steps_per_iteration: int = 1000,
+        steps_per_iteration: int | None = None,
         segment_length: int = 10,
         segment_alignment: SegmentAlignment = "start",
         queries_per_iteration: int = 10,
@@ -178,11 +222,9 @@ class CorrectiveDQN(DQN):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        if train_freq is not None:
-            raise ValueError(
-                f"{type(self).__name__} trains once per iteration of `steps_per_iteration` env steps: "
-                f"set steps_per_iteration instead of train_freq (got train_freq={train_freq!r})"
-            )
+        reject_replaced_dqn_keywords(
+            type(self).__name__, {"train_freq": train_freq, "target_update_interval": target_update_interval}
+        )
         super().__init__(
             policy,
             env,
@@ -210,10 +252,15 @@ class CorrectiveDQN(DQN):
             device=device,
             _init_setup_model=False,
         )
+        del self.target_update_interval  # set by DQN, used by nothing here (the target is synced in train())
         self.labeler = labeler
         self.label_store = label_store
         # Saved with the model, so that load() chooses the buffer again only where the user did not choose it.
         self._auto_replay_buffer = replay_buffer_class is None
+        if steps_per_iteration is None:
+            # Without an env (load() restores the saved value), n_envs is not known yet.
+            n_envs = self.n_envs if self.env is not None else 1
+            steps_per_iteration = default_steps_per_iteration(buffer_size, n_envs)
         self.steps_per_iteration = steps_per_iteration
         self.segment_length = segment_length
         self.segment_alignment = segment_alignment
@@ -241,7 +288,7 @@ class CorrectiveDQN(DQN):
             (
                 self.segment_length <= self.steps_per_iteration // n_envs,
                 f"segment_length ({self.segment_length}) is longer than an iteration's steps per env "
-                f"({self.steps_per_iteration // n_envs})",
+                f"({self.steps_per_iteration // n_envs}): lower segment_length or raise steps_per_iteration",
             ),
             (
                 self.segment_alignment in SEGMENT_ALIGNMENTS,
@@ -254,7 +301,9 @@ class CorrectiveDQN(DQN):
             ),
             (
                 self.buffer_size // n_envs > self.steps_per_iteration // n_envs,
-                f"buffer_size ({self.buffer_size}) must exceed steps_per_iteration ({self.steps_per_iteration})",
+                f"buffer_size ({self.buffer_size}) must exceed steps_per_iteration ({self.steps_per_iteration}): "
+                f"raise buffer_size, or lower steps_per_iteration (e.g. to "
+                f"{default_steps_per_iteration(self.buffer_size, n_envs)}, its default for this buffer)",
             ),
             (self.n_steps >= 1, f"n_steps must be >= 1, got {self.n_steps}"),
             (
@@ -282,10 +331,18 @@ class CorrectiveDQN(DQN):
         self._check_hyperparameters()
         self._choose_replay_buffer()
         self.train_freq = TrainFreq(self.steps_per_iteration // self.n_envs, TrainFrequencyUnit.STEP)  # type: ignore[assignment]
+        self.__dict__.pop("target_update_interval", None)  # in models saved by sb3-icopro 0.1.0; used by nothing
         with warnings.catch_warnings():
             # SB3 warns that a buffer it did not choose gets no n_steps: _choose_replay_buffer has given it them.
             warnings.filterwarnings("ignore", message=r"`n_steps=\d+` is ignored because a custom `replay_buffer_class`")
-            super()._setup_model()
+            OffPolicyAlgorithm._setup_model(self)
+        # DQN's own set-up, without its check of target_update_interval (the target is synced once per iteration).
+        self._create_aliases()
+        self.batch_norm_stats = get_parameters_by_name(self.q_net, ["running_"])
+        self.batch_norm_stats_target = get_parameters_by_name(self.q_net_target, ["running_"])
+        self.exploration_schedule = LinearSchedule(
+            self.exploration_initial_eps, self.exploration_final_eps, self.exploration_fraction
+        )
         assert self.replay_buffer is not None
         self.labeled_buffer = LabeledBuffer(
             self.labeled_buffer_size,
@@ -681,6 +738,7 @@ class CorrectiveDQN(DQN):
         **kwargs: Any,
     ) -> SelfCorrectiveDQN:
         """Load a model saved by :meth:`save`, labels included. Pass ``labeler=...`` to keep querying."""
+        reject_replaced_dqn_keywords(cls.__name__, kwargs)
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         if isinstance(path, str | pathlib.Path):
             path = pathlib.Path(path)
