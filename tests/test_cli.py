@@ -93,6 +93,31 @@ def test_continue_keeps_the_labels_and_adds_more(trained):
     assert np.array_equal(continued_observations[: len(actions)], observations)
 
 
+def test_train_with_subprocess_envs(tmp_path):
+    """``--vec-env subproc`` with two envs: queries reach both workers' segments and no worker dies at a query."""
+    common = ["--algo", "icopro", "--env", ENV_ID, "-conf", str(CONFIG_DIR / "icopro.yml"), "-f", "logs"]
+    run_module(
+        "sb3_icopro.train",
+        *common,
+        "--vec-env",
+        "subproc",
+        "-n",
+        "400",
+        "--seed",
+        "0",
+        "--eval-freq",
+        "-1",
+        "-params",
+        *SMALL,
+        "n_envs:2",
+        cwd=tmp_path,
+    )
+    model = ICoPro.load(tmp_path / "logs" / "icopro" / f"{RUN_NAME}_1" / f"{RUN_NAME}.zip")
+    labels = model.labeled_buffer
+    assert model.n_envs == 2 and model.iteration == 2 and len(labels) > 0
+    assert set(labels.env_index[: len(labels)].tolist()) == {0, 1}
+
+
 def test_atari_train_and_enjoy_through_the_cli(tmp_path):
     atari = ["--algo", "icopro", "--env", "BoxingNoFrameskip-v4", "-f", "logs"]
     tiny = ["labeler:None", "queries_per_iteration:0", "steps_per_iteration:50", "segment_length:5"]

@@ -9,7 +9,7 @@ import zlib
 from typing import Any
 
 import numpy as np
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 # Names for envs that have none of their own, by the class of the unwrapped env (gymnasium's CartPole: 0 pushes the
 # cart to the left, 1 to the right).
@@ -17,44 +17,56 @@ _DEFAULT_ACTION_NAMES = {"CartPoleEnv": ["push left", "push right"]}
 # Large entries SB3 adds to infos that a labeler never needs.
 _DROPPED_INFO_KEYS = ("terminal_observation",)
 
+# Every value asked of the envs here is plain data (strings, a config dict): an env of a SubprocVecEnv lives in a
+# worker process, and a worker dies on any error while it answers, a missing attribute (hence has_attr first) or a
+# value it cannot pickle (a live env that has rendered holds pygame surfaces: CartPole, highway-env).
+
 
 def action_names_of(env: VecEnv) -> list[str] | None:
-    """Human-readable action names: Atari's action meanings, highway-env's meta-action names, or None."""
+    """The env's own action names: Atari's action meanings, highway-env's meta-action names, or None.
+
+    Safe with every VecEnv SB3 ships (a ``SubprocVecEnv``'s workers are only asked for plain data, see above).
+    """
     for getter in (_atari_action_names, _highway_action_names):
-        try:
-            names = getter(env)
-        except Exception:  # an env without that API: try the next one
-            continue
+        names = getter(env)
         if names:
             return [str(name) for name in names]
     return None
 
 
 def display_action_names(env: VecEnv) -> list[str] | None:
-    """The action names shown to a person: :func:`action_names_of`, else a default for a known env (CartPole)."""
+    """The action names shown to a person: :func:`action_names_of`, else a default for a known env (CartPole).
+
+    The default is looked up by the class of the unwrapped env, which only an env in this process can show
+    (``DummyVecEnv``); give a ``SubprocVecEnv``'s names to the labeler instead (e.g. the web labeler's
+    ``action_names``).
+    """
     names = action_names_of(env)
-    if names is None:
-        try:
-            unwrapped = env.get_attr("unwrapped", indices=[0])[0]
-        except Exception:  # an env without attributes to read
-            return None
+    if names is None and isinstance(env.unwrapped, DummyVecEnv):
+        unwrapped = env.get_attr("unwrapped", indices=[0])[0]
         names = _DEFAULT_ACTION_NAMES.get(type(unwrapped).__name__)
     return names
 
 
-# Asked first: a SubprocVecEnv's worker dies on a call of a method its env lacks.
-def _atari_action_names(env: VecEnv) -> list[str]:
+def _atari_action_names(env: VecEnv) -> list[str] | None:
     if not env.has_attr("get_action_meanings"):
-        return []
+        return None
     return env.env_method("get_action_meanings", indices=[0])[0]
 
 
-def _highway_action_names(env: VecEnv) -> list[str]:
-    if not env.has_attr("action_type"):
-        return []
-    action_type = env.get_attr("unwrapped", indices=[0])[0].action_type
-    actions = action_type.actions
-    return [actions[index] for index in sorted(actions)]
+def _highway_action_names(env: VecEnv) -> list[str] | None:
+    """highway-env's action names, from its config: the live ``action_type`` holds the env, which cannot be pickled."""
+    if not (env.has_attr("action_type") and env.has_attr("config")):
+        return None
+    config = env.get_attr("config", indices=[0])[0]
+    try:
+        from highway_env.envs.common.action import action_factory
+
+        # highway-env's own reading of its action config; an action type that needs the env to build has no names.
+        actions = getattr(action_factory(None, config["action"]), "actions", None)  # type: ignore[arg-type]
+    except (ImportError, AttributeError, KeyError, TypeError):
+        return None
+    return None if actions is None else [actions[index] for index in sorted(actions)]
 
 
 class _CompressedFrame:
