@@ -111,6 +111,23 @@ def test_oracle_says_all_good_when_it_agrees_and_without_q_values_takes_the_earl
     assert dict(first.actions) == {0: 2, 3: 2}
 
 
+def test_oracle_with_its_own_vec_normalize_is_asked_about_normalised_observations():
+    """Queries carry raw observations; an oracle trained under VecNormalize gets them normalised by its statistics."""
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    statistics = VecNormalize(DummyVecEnv([lambda: gym.make("CartPole-v1")]), training=False)
+    statistics.obs_rms.mean = np.array([0.0, 10.0, 0.0, 0.0])
+    statistics.obs_rms.var = np.ones(4)
+    raw = np.array([[1.0, 2.0, 0.0, 0.0], [5.0, 1.0, 0.0, 0.0], [0.0, 0.0, 3.0, 1.0]])  # normalised: action 1 sinks
+    query = make_query(raw, [1, 1, 1])
+    (on_raw,) = OracleLabeler(QTableModel(), corrections_per_segment=None).label([query])
+    (on_normalised,) = OracleLabeler(QTableModel(), corrections_per_segment=None, vec_normalize=statistics).label([query])
+    assert dict(on_raw.actions) == {1: 0, 2: 2}
+    assert dict(on_normalised.actions) == {0: 0, 1: 0, 2: 2}
+    np.testing.assert_array_equal(query.observations, raw.astype(np.float32))  # the query itself is left as it was
+    statistics.close()
+
+
 def test_oracle_over_a_scripted_expert():
     observations = np.array([[0, 0, 0.1, 0], [0, 0, -0.1, 0], [0, 0, 0.1, 0]])
     (correction,) = OracleLabeler(CartPoleExpert(), corrections_per_segment=None).label([make_query(observations, [1, 1, 0])])

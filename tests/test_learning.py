@@ -56,3 +56,32 @@ def test_icopro_learns_the_labelers_policy_from_a_zero_proxy_and_dqn_does_not():
     assert dqn_agreement < icopro_agreement - 0.1, (dqn_agreement, icopro_agreement)
     # Few labels were needed: at most one correction per segment, plus the "all good" segments.
     assert icopro.labeled_buffer.n_corrections <= 12 * 10
+
+
+@pytest.mark.slow
+def test_icopro_learns_from_the_expert_under_vec_normalize():
+    """With VecNormalize the expert is asked about raw observations (as it plays), the network learns normalised ones.
+
+    Measured over seeds 1-3 (6000 steps, 10 evaluation episodes): 308, 427 and 500; when queries carried normalised
+    observations, the expert's labels agreed with its own choices on about 56-60% of states and the returns were 80,
+    220 and 173.
+    """
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    env = VecNormalize(DummyVecEnv([cartpole_zero_proxy]), norm_reward=False)
+    icopro = ICoPro(
+        "MlpPolicy",
+        env,
+        labeler=OracleLabeler(CartPoleExpert()),
+        steps_per_iteration=500,
+        segment_length=10,
+        queries_per_iteration=10,
+        propagation_recent_iterations=10,
+        n_steps=5,
+        seed=1,
+    )
+    icopro.learn(6000)
+    eval_env = VecNormalize(DummyVecEnv([lambda: Monitor(gym.make("CartPole-v1"))]), training=False, norm_reward=False)
+    eval_env.obs_rms = env.obs_rms
+    icopro_return, _ = evaluate_policy(icopro, eval_env, n_eval_episodes=10)
+    assert icopro_return >= 250, icopro_return

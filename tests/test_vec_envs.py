@@ -4,10 +4,12 @@ cannot pickle), so what the queries gather there (action names, frames) must nev
 
 from __future__ import annotations
 
+import pathlib
 import threading
 from collections.abc import Callable, Sequence
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
@@ -26,6 +28,7 @@ from sb3_icopro import PVP, RLIF, DQfD, ICoPro, OracleLabeler
 from sb3_icopro.envs.cartpole import make_cartpole_zero_proxy
 from sb3_icopro.experts import CartPoleExpert
 from sb3_icopro.labelers import Correction, Labeler, Query
+from sb3_icopro.labelers.store import LabelStore, load_labels
 
 TINY = dict(
     steps_per_iteration=60,
@@ -135,6 +138,9 @@ def test_queries_gather_frames_and_names_through_every_wrapper(stack: str, vec_e
             assert query.frames is not None and len(query.frames) == len(query)
             assert all(frame.ndim == 3 and frame.shape[-1] == 3 for frame in query.frames)
             assert (None if query.action_names is None else list(query.action_names)) == expected_names
+            # What the env gave, before any VecNormalize: the replay buffer's raw column.
+            stored = model.replay_buffer.observations[query.buffer_positions, query.env_index]
+            np.testing.assert_array_equal(query.observations, stored)
         assert_workers_alive(env)
     finally:
         env.close()
@@ -188,3 +194,67 @@ def test_highway_action_names_come_from_its_config_in_a_worker() -> None:
         assert_workers_alive(env)
     finally:
         env.close()
+
+
+# VecNormalize: labelers see raw observations, the network normalised ones ------------------------------------------
+class StateInInfo(gym.Wrapper):
+    """Puts the observation each action was taken in, as the env gave it, into that step's info."""
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        obs, info = self.env.reset(**kwargs)
+        self.state = obs
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        info["state"], self.state = self.state, obs
+        return obs, reward, terminated, truncated, info
+
+
+class RecordingOracle(OracleLabeler):
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.queries: list[Query] = []
+
+    def label(self, queries: Sequence[Query]) -> list[Correction]:
+        self.queries.extend(queries)
+        return super().label(queries)
+
+
+def test_labelers_see_raw_observations_under_vec_normalize_and_the_network_normalised_ones(tmp_path: pathlib.Path) -> None:
+    env = VecNormalize(DummyVecEnv([lambda: StateInInfo(make_cartpole_zero_proxy())] * 2))
+    expert = CartPoleExpert()
+    labeler = RecordingOracle(expert)
+    store = LabelStore(tmp_path / "labels.sqlite", run_id="normalised")
+    small = {**TINY, "steps_per_iteration": 200, "queries_per_iteration": 4, "buffer_size": 1000}
+    model = ICoPro("MlpPolicy", env, labeler=labeler, label_store=store, finetune_max_epochs=20, seed=0, **small)
+    model.learn(600)
+
+    # The expert is asked about the very states the env produced: it chooses as it would have in the env.
+    raw_of = {query.key: np.stack([info["state"] for info in query.infos]) for query in labeler.queries}
+    assert len(raw_of) == 12
+    for query in labeler.queries:
+        np.testing.assert_array_equal(query.observations, raw_of[query.key])
+    on_queries = np.concatenate([expert.predict(query.observations)[0] for query in labeler.queries])
+    on_raw = np.concatenate([expert.predict(states)[0] for states in raw_of.values()])
+    assert np.mean(on_queries == on_raw) == 1.0
+    assert not np.allclose(env.normalize_obs(np.concatenate(list(raw_of.values()))), np.concatenate(list(raw_of.values())))
+
+    # The labels are kept raw (labeled buffer, store, a saved model) and normalised when the network samples them.
+    labels, n = model.labeled_buffer, len(model.labeled_buffer)
+    assert n > 0
+    held = labels.observations[:n]
+    where = zip(labels.iteration[:n], labels.segment[:n], labels.step[:n], strict=True)
+    expected = np.stack([raw_of[(int(iteration), int(segment))][int(step)] for iteration, segment, step in where])
+    np.testing.assert_array_equal(held, expected)
+    for label in store.labels("normalised"):
+        np.testing.assert_array_equal(label.observation, raw_of[(label.iteration, label.segment_index)][label.step])
+    sampled, _ = labels.get(np.arange(n), model._vec_normalize_env)
+    np.testing.assert_allclose(sampled.cpu().numpy(), env.normalize_obs(held), rtol=1e-6)
+    model.save(tmp_path / "model.zip")
+    loaded = ICoPro.load(tmp_path / "model.zip", env=env)
+    np.testing.assert_array_equal(loaded.labeled_buffer.observations[:n], held)
+    fresh = ICoPro("MlpPolicy", env, seed=0, **small)
+    assert load_labels(store, fresh) == n
+    np.testing.assert_array_equal(np.sort(fresh.labeled_buffer.observations[:n], axis=0), np.sort(held, axis=0))
+    store.close()

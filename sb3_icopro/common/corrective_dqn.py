@@ -534,7 +534,11 @@ class CorrectiveDQN(DQN):
         return [(int(index), segments[index]) for index in chosen]
 
     def make_queries(self, segments: Sequence[tuple[int, Segment]]) -> list[Query]:
-        """Build the queries for (segment index, segment) pairs from the replay buffer and the recorder."""
+        """Build the queries for (segment index, segment) pairs from the replay buffer and the recorder.
+
+        Their observations are those the replay buffer stores: before a ``VecNormalize``'s normalisation (what a
+        labeler and a person understand), which the network gets when the labels are sampled.
+        """
         assert self.replay_buffer is not None
         buffer = self.replay_buffer
         action_names = display_action_names(self.env) if self.env is not None else None
@@ -543,7 +547,7 @@ class CorrectiveDQN(DQN):
             positions, env_index = segment.positions, segment.env_index
             queries.append(
                 Query(
-                    observations=buffer._normalize_obs(self._raw_observations(positions, env_index), self._vec_normalize_env),
+                    observations=self._raw_observations(positions, env_index),
                     actions=buffer.actions[positions, env_index, 0].astype(np.int64),
                     rewards=buffer.rewards[positions, env_index].copy(),
                     infos=self._recorder.infos(positions, env_index),

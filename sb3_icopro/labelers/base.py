@@ -26,7 +26,9 @@ def observation_length(observations: Observation) -> int:
 class Query:
     """One segment of the agent's recent play, shown to a labeler.
 
-    :param observations: (T, *obs_shape) the states as the policy sees them (a dict of such arrays for Dict spaces)
+    :param observations: (T, *obs_shape) the states as the environment gave them (a dict of such arrays for Dict
+        spaces): after ``VecFrameStack`` and ``VecTransposeImage``, before ``VecNormalize`` (raw, as SB3's replay
+        buffer stores them; the policy sees them normalised)
     :param actions: (T,) the actions the agent took
     :param rewards: (T,) the proxy rewards it received
     :param infos: T info dicts from the environment, one per step

@@ -10,6 +10,7 @@ from typing import Any, Protocol
 
 import numpy as np
 import torch as th
+from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_icopro.experts.base import ScriptedExpert
 from sb3_icopro.labelers.base import Correction, Labeler, Query
@@ -109,11 +110,20 @@ class OracleLabeler(Labeler):
     :param corrections_per_segment: how many states of a segment to correct at most (reference: 1);
         ``None`` corrects every state that needs it
     :param correct_by: which disagreements to correct first: ``"q_diff"`` or ``"earliest"`` (see above)
+    :param vec_normalize: the oracle's own ``VecNormalize``, for an oracle trained on normalised observations (e.g.
+        rl-zoo3's ``vecnormalize.pkl``, read with ``VecNormalize.load``): queries carry raw observations, which its
+        statistics then normalise before the oracle is asked. ``None``: the oracle reads raw observations
     """
 
     _CACHE_SIZE = 4096  # opinions kept for :meth:`preferred_actions` between two calls of :meth:`label`
 
-    def __init__(self, model: Predictor, corrections_per_segment: int | None = 1, correct_by: str = "q_diff") -> None:
+    def __init__(
+        self,
+        model: Predictor,
+        corrections_per_segment: int | None = 1,
+        correct_by: str = "q_diff",
+        vec_normalize: VecNormalize | None = None,
+    ) -> None:
         if corrections_per_segment is not None and corrections_per_segment < 1:
             raise ValueError(f"corrections_per_segment must be >= 1 or None, got {corrections_per_segment}")
         if correct_by not in CORRECTION_RULES:
@@ -124,6 +134,7 @@ class OracleLabeler(Labeler):
         self.model = model
         self.corrections_per_segment = corrections_per_segment
         self.correct_by = correct_by
+        self.vec_normalize = vec_normalize
         # The opinions formed by the last call of label() (and by preferred_actions() since), so that
         # preferred_actions() on the same queries costs nothing: query_key -> (query, opinion).
         self._opinions: dict[tuple[int, int, int], tuple[Query, _Opinion]] = {}
@@ -136,12 +147,14 @@ class OracleLabeler(Labeler):
         corrections_per_segment: int | None = 1,
         custom_objects: dict[str, Any] | None = None,
         correct_by: str = "q_diff",
+        vec_normalize: VecNormalize | None = None,
     ) -> OracleLabeler:
         """An oracle from a model saved by SB3 or sb3-contrib (``model.save(path)``), loaded on the CPU.
 
         The expert must be shown observations preprocessed exactly as during its training (same wrappers, frame
-        stack, channel order, normalisation): queries carry the observations of the model being trained, so train
-        the expert on the same environment factory, or the labels will be garbage without any error.
+        stack, channel order): queries carry the observations of the model being trained, as its env gives them
+        before any ``VecNormalize``, so train the expert on the same environment factory, or the labels will be
+        garbage without any error. An expert trained with ``VecNormalize`` needs its statistics: ``vec_normalize``.
 
         :param path: the ``.zip`` checkpoint
         :param algo: the algorithm that saved it: a name such as ``"dqn"``, ``"qrdqn"``, ``"ppo"``,
@@ -150,13 +163,14 @@ class OracleLabeler(Labeler):
         :param custom_objects: passed to the algorithm's ``load`` (e.g. to replace schedules saved by an older
             version)
         :param correct_by: see :class:`OracleLabeler`
+        :param vec_normalize: see :class:`OracleLabeler`
         """
         path = pathlib.Path(path)
         if not path.exists() and not path.with_suffix(".zip").exists():
             raise FileNotFoundError(f"No model checkpoint at {path}")
         algo_class = algorithm_class(algo) if isinstance(algo, str) else algo
         model = algo_class.load(path, device="cpu", custom_objects=custom_objects)
-        return cls(model, corrections_per_segment=corrections_per_segment, correct_by=correct_by)
+        return cls(model, corrections_per_segment=corrections_per_segment, correct_by=correct_by, vec_normalize=vec_normalize)
 
     def label(self, queries: Sequence[Query]) -> list[Correction]:
         opinions = [self._opinion(query) for query in queries]
@@ -190,16 +204,19 @@ class OracleLabeler(Labeler):
 
     def _ask_oracle(self, query: Query) -> _Opinion:
         wants_values = self.correct_by == "q_diff"
+        observations = query.observations
+        if self.vec_normalize is not None:
+            observations = self.vec_normalize.normalize_obs(observations)  # type: ignore[arg-type]
         if isinstance(self.model, ScriptedExpert):
             # Scripted experts may read the step's info (e.g. the emulator RAM).
             if wants_values:
-                actions, values = self.model.predict_with_values(query.observations, infos=query.infos)  # type: ignore[arg-type]
+                actions, values = self.model.predict_with_values(observations, infos=query.infos)  # type: ignore[arg-type]
             else:
-                actions, _ = self.model.predict(query.observations, infos=query.infos)  # type: ignore[arg-type]
+                actions, _ = self.model.predict(observations, infos=query.infos)  # type: ignore[arg-type]
                 values = None
         else:
-            actions, _ = self.model.predict(query.observations, deterministic=True)
-            values = q_values_of(self.model, query.observations) if wants_values else None
+            actions, _ = self.model.predict(observations, deterministic=True)
+            values = q_values_of(self.model, observations) if wants_values else None
         return _Opinion(np.asarray(actions).reshape(-1), values)
 
     def _correct(self, query: Query, opinion: _Opinion) -> Correction:

@@ -636,8 +636,10 @@ def load_labels(store: LabelStore, model: Any, run_id: str | None = None) -> int
     """Append the labels of a store to ``model.labeled_buffer`` (labels of one run pretrain another).
 
     The labels are not linked to transitions of the model's replay buffer, and do not count against its
-    ``max_labels``. The store holds the observations the labeler saw: the model must use the same observation
-    preprocessing as the run that recorded them (with ``VecNormalize``, the stored states are normalised ones).
+    ``max_labels``. The store holds the observations the labeler saw, as the env gave them (before any
+    ``VecNormalize``: the model normalises them with its own statistics when it samples them); the model must use
+    the same wrappers otherwise (frame stack, channel order) as the run that recorded them. Stores written by
+    sb3-icopro 0.1.0 from runs with ``VecNormalize`` hold normalised observations instead.
 
     :param store: where the labels are
     :param model: an :class:`~sb3_icopro.ICoPro` model (anything with a ``labeled_buffer``)
@@ -648,8 +650,6 @@ def load_labels(store: LabelStore, model: Any, run_id: str | None = None) -> int
     groups: dict[tuple[str, int, int], list[StoredLabel]] = {}
     for label in store.labels(run_id):
         groups.setdefault((label.run_id, label.iteration, label.segment_index), []).append(label)
-    if getattr(model, "_vec_normalize_env", None) is not None:
-        logger.warning("load_labels: the model normalises observations; stored labels must be raw observations")
     n_new = sum(len(labels) for labels in groups.values())
     if len(buffer) + n_new > buffer.capacity:
         raise ValueError(f"{n_new} stored labels do not fit in the labeled buffer ({len(buffer)} of {buffer.capacity} used)")
