@@ -66,6 +66,19 @@ SMALL_ICOPRO = dict(
 )
 
 
+# Iterations of 60 steps over a 300-transition buffer: for tests that run a few iterations on image envs or subprocesses.
+TINY_ICOPRO = dict(
+    steps_per_iteration=60,
+    segment_length=10,
+    queries_per_iteration=2,
+    propagation_recent_iterations=2,
+    n_steps=3,
+    batch_size=16,
+    buffer_size=300,
+    labeled_buffer_size=200,
+)
+
+
 def first_state_correction(action: int = 0) -> Any:
     """A labeler answer that corrects step 0 of every segment to ``action``."""
     return lambda query: Correction({0: action})

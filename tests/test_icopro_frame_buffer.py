@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 import torch as th
-from conftest import FrameEnv, ScriptedLabeler, first_state_correction
+from conftest import TINY_ICOPRO, FrameEnv, ScriptedLabeler, first_state_correction
 from stable_baselines3.common.buffers import NStepReplayBuffer, ReplayBuffer
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecFrameStack
 
@@ -11,17 +11,6 @@ from sb3_icopro import PVP, RLIF, DQfD, ICoPro
 from sb3_icopro.common.frame_buffer import FrameStackReplayBuffer
 from sb3_icopro.common.torch_layers import SmallAtariCNN
 from sb3_icopro.envs.atari import make_atari_vec_env
-
-TINY = dict(
-    steps_per_iteration=60,
-    segment_length=10,
-    queries_per_iteration=2,
-    propagation_recent_iterations=2,
-    n_steps=3,
-    batch_size=16,
-    buffer_size=300,
-    labeled_buffer_size=200,
-)
 
 
 def frame_env(n_envs=1, frame_shape=(36, 36, 1), vec_env_cls=DummyVecEnv, stack=4):
@@ -34,7 +23,7 @@ def make(cls=ICoPro, env=None, labeler=None, **kwargs):
     env = env if env is not None else frame_env()
     labeler = labeler if labeler is not None else ScriptedLabeler(first_state_correction(1))
     own = {"finetune_max_epochs": 3} if issubclass(cls, ICoPro) else {}
-    return cls("CnnPolicy", env, labeler=labeler, seed=0, **{**TINY, **own, **kwargs})
+    return cls("CnnPolicy", env, labeler=labeler, seed=0, **{**TINY_ICOPRO, **own, **kwargs})
 
 
 def trained(model, steps):

@@ -13,7 +13,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from conftest import FrameEnv
+from conftest import TINY_ICOPRO, FrameEnv
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import (
     DummyVecEnv,
@@ -30,16 +30,6 @@ from sb3_icopro.experts import CartPoleExpert
 from sb3_icopro.labelers import Correction, Labeler, Query
 from sb3_icopro.labelers.store import LabelStore, load_labels
 
-TINY = dict(
-    steps_per_iteration=60,
-    segment_length=10,
-    queries_per_iteration=2,
-    propagation_recent_iterations=2,
-    n_steps=3,
-    batch_size=16,
-    buffer_size=300,
-    labeled_buffer_size=200,
-)
 IMAGE_ACTION_NAMES = ["stay", "up", "down"]
 
 
@@ -130,7 +120,7 @@ def test_queries_gather_frames_and_names_through_every_wrapper(stack: str, vec_e
     env = make_env(vec_env_cls)
     labeler = FrameGrabber()
     try:
-        model = ICoPro(policy, env, labeler=labeler, finetune_max_epochs=3, seed=0, **TINY)
+        model = ICoPro(policy, env, labeler=labeler, finetune_max_epochs=3, seed=0, **TINY_ICOPRO)
         model.learn(120)
         assert model.iteration == 2 and len(model.labeled_buffer) == 4
         expected_names = names[vec_env_cls is SubprocVecEnv]
@@ -226,7 +216,7 @@ def test_labelers_see_raw_observations_under_vec_normalize_and_the_network_norma
     expert = CartPoleExpert()
     labeler = RecordingOracle(expert)
     store = LabelStore(tmp_path / "labels.sqlite", run_id="normalised")
-    small = {**TINY, "steps_per_iteration": 200, "queries_per_iteration": 4, "buffer_size": 1000}
+    small = {**TINY_ICOPRO, "steps_per_iteration": 200, "queries_per_iteration": 4, "buffer_size": 1000}
     model = ICoPro("MlpPolicy", env, labeler=labeler, label_store=store, finetune_max_epochs=20, seed=0, **small)
     model.learn(600)
 
