@@ -9,11 +9,19 @@ and target accuracy) to the first N of those states, each labelled with the expe
 greedy policy is then scored on the benchmark's evaluation episodes (``run.evaluate``, the same seeds as a run's),
 beside the expert's own score on them. If the network cannot reach the expert's return from many labels on the
 expert's own states, the gap to the expert is the network's (or the observation's), not the corrections'.
+
+``--observations standardized`` fits and scores the same network on observations standardised as SB3's
+``VecNormalize`` does (``clip((obs - mean) / sqrt(var + 1e-8), -10, 10)``), with the mean and variance of the fitted
+states, frozen: does the scale of the inputs limit what the network learns from few labels?
+``--variant NAME '{"key": value}'`` fits once more with ICoPro's arguments changed (e.g. the finetune target, the
+network's ``policy_kwargs``). Every fit reports its accuracy per action on its own labels and on 2,000 held-out
+states of the expert (those after the fitted ones), beside its true return.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import pathlib
 import sys
 import time
@@ -53,7 +61,43 @@ def expert_states(task_name: str, seed: int, n: int) -> tuple[np.ndarray, np.nda
     return np.stack(observations), np.array(actions, dtype=np.int64), float(np.mean(returns)) if returns else float("nan")
 
 
-def fit_and_score(task_name: str, seed: int, observations: np.ndarray, actions: np.ndarray, n_episodes: int) -> dict[str, Any]:
+OBSERVATION_SCALES = ("raw", "standardized")
+
+
+def standardizer(observations: np.ndarray, scale: str) -> Any:
+    """The map applied to observations before the network sees them: identity (``raw``), or ``VecNormalize``'s
+    standardisation with the mean and variance of ``observations`` (``standardized``)."""
+    if scale == "raw":
+        return lambda obs: obs
+    from stable_baselines3.common.running_mean_std import RunningMeanStd
+
+    stats = RunningMeanStd(shape=observations.shape[1:])
+    stats.update(observations.astype(np.float64))
+    return lambda obs: np.clip((obs - stats.mean) / np.sqrt(stats.var + 1e-8), -10.0, 10.0).astype(np.float32)
+
+
+HELD_OUT = 2000
+"""Expert states after the fitted ones, on which every fit's accuracy is measured."""
+
+
+def accuracy_by_action(predicted: np.ndarray, actions: np.ndarray) -> dict[str, float]:
+    """The share of ``actions`` that ``predicted`` gets right, in all (``all``) and per expert action."""
+    shares = {"all": round(float(np.mean(predicted == actions)), 4)}
+    for action in np.unique(actions):
+        shares[str(int(action))] = round(float(np.mean(predicted[actions == action] == action)), 4)
+    return shares
+
+
+def fit_and_score(
+    task_name: str,
+    seed: int,
+    observations: np.ndarray,
+    actions: np.ndarray,
+    n_episodes: int,
+    scale: str = "raw",
+    overrides: dict[str, Any] | None = None,
+    held_out: tuple[np.ndarray, np.ndarray] | None = None,
+) -> dict[str, Any]:
     """A fresh ICoPro network of the task fitted to the labels by the finetune phase, scored on the true return."""
     from stable_baselines3.common.logger import Logger
 
@@ -61,10 +105,11 @@ def fit_and_score(task_name: str, seed: int, observations: np.ndarray, actions: 
     env = task.make_env(seed, True)
     n_actions = int(env.action_space.n)  # type: ignore[attr-defined]
     cls, policy, kwargs = model_arguments(RunSpec(task_name, "icopro", "expert", len(actions), seed, "full"), n_actions)
-    kwargs.update(labeler=None, queries_per_iteration=0, labeled_buffer_size=max(len(actions), 1))
+    kwargs.update(labeler=None, queries_per_iteration=0, labeled_buffer_size=max(len(actions), 1), **(overrides or {}))
     model = cls(policy, env, **kwargs)
     model.set_logger(Logger(folder=None, output_formats=[]))  # the finetune phase's figures, read below
-    model.labeled_buffer.add(observations, actions, is_correction=np.ones(len(actions), dtype=bool))
+    transform = standardizer(observations, scale)
+    model.labeled_buffer.add(transform(observations), actions, is_correction=np.ones(len(actions), dtype=bool))
     start = time.perf_counter()
     model.finetune_phase()
     fit_seconds = time.perf_counter() - start
@@ -72,11 +117,29 @@ def fit_and_score(task_name: str, seed: int, observations: np.ndarray, actions: 
     eval_env = task.make_env(seed + 10_000, False)
 
     def greedy(obs: Any, info: dict[str, Any]) -> int:
-        return int(model.predict(obs, deterministic=True)[0][0])
+        return int(model.predict(transform(obs), deterministic=True)[0][0])
 
+    def predicted(states: np.ndarray) -> np.ndarray:
+        return np.asarray(model.predict(transform(states), deterministic=True)[0])
+
+    accuracies = {"train_accuracy": accuracy_by_action(predicted(observations), actions)}
+    if held_out is not None:
+        held_out_predicted = predicted(held_out[0])
+        accuracies["held_out_accuracy"] = accuracy_by_action(held_out_predicted, held_out[1])
+        values = task.make_expert("labeler").predict_values(held_out[0])
+        if values is not None:
+            # The expert's own values say how bad a disagreement is: a gap over half its crash penalty is a
+            # predicted crash, where most other disagreements are near ties (IDLE or FASTER on a free road).
+            gap = values.max(axis=1) - values[np.arange(len(values)), held_out_predicted]
+            penalty = float(getattr(task.make_expert("labeler"), "crash_penalty", 10.0))
+            accuracies["held_out_value_gap"] = round(float(gap.mean()), 4)
+            accuracies["held_out_crash_choices"] = round(float(np.mean(gap > penalty / 2)), 4)
     true_return, true_std, _ = evaluate(greedy, eval_env, n_episodes)
     return {
         "labels": len(actions),
+        "observations": scale,
+        "overrides": overrides or {},
+        **accuracies,
         "finetune_accuracy": round(float(values["train/finetune_accuracy"]), 4),
         "finetune_epochs": int(values["train/finetune_epochs"]),
         "fit_seconds": round(fit_seconds, 1),
@@ -91,12 +154,21 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--labels", type=int, nargs="+", default=[1000, 3000, 10000], help="label counts to fit")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--episodes", type=int, default=None, help="evaluation episodes (default: the task's, full mode)")
+    parser.add_argument(
+        "--observations", nargs="+", default=["raw"], choices=OBSERVATION_SCALES, help="input scales to fit with"
+    )
+    parser.add_argument(
+        "--variant", nargs=2, action="append", default=[], metavar=("NAME", "JSON"), help="ICoPro arguments to change"
+    )
+    parser.add_argument("--no-default", action="store_true", help="fit only the --variant settings")
     parser.add_argument("--out", type=pathlib.Path, default=None)
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     task = TASKS[args.task]
     n_episodes = args.episodes or task.eval_episodes["full"]
-    observations, actions, expert_return = expert_states(args.task, args.seed, max(args.labels))
+    observations, actions, expert_return = expert_states(args.task, args.seed, max(args.labels) + HELD_OUT)
+    held_out = observations[-HELD_OUT:], actions[-HELD_OUT:]
+    observations, actions = observations[:-HELD_OUT], actions[:-HELD_OUT]
 
     def expert_act(obs: Any, info: dict[str, Any]) -> int:
         return int(expert.act(obs[0], info))
@@ -114,10 +186,19 @@ def main(argv: list[str] | None = None) -> None:
         "expert_action_counts": np.bincount(actions, minlength=int(actions.max()) + 1).tolist(),
         "fits": [],
     }
-    for n in sorted(args.labels):
-        fit = fit_and_score(args.task, args.seed, observations[:n], actions[:n], n_episodes)
-        print(fit, flush=True)
-        report["fits"].append(fit)
+    from sb3_icopro.zoo.specs import build_from_spec
+
+    variants = [("default", {})] if not args.no_default else []
+    variants += [(name, {key: build_from_spec(value) for key, value in json.loads(text).items()}) for name, text in args.variant]
+    for name, overrides in variants:
+        for scale in args.observations:
+            for n in sorted(args.labels):
+                fit = fit_and_score(
+                    args.task, args.seed, observations[:n], actions[:n], n_episodes, scale, overrides, held_out
+                )
+                fit = {"variant": name, **fit}
+                print(fit, flush=True)
+                report["fits"].append(fit)
     write_report(report, args.out)
 
 
