@@ -77,7 +77,7 @@ def standardizer(observations: np.ndarray, scale: str) -> Any:
 
 
 HELD_OUT = 2000
-"""Expert states after the fitted ones, on which every fit's accuracy is measured."""
+"""Expert states after the fitted ones, on which every fit's accuracy is measured (``--held-out``)."""
 
 
 def accuracy_by_action(predicted: np.ndarray, actions: np.ndarray) -> dict[str, float]:
@@ -126,11 +126,11 @@ def fit_and_score(
     if held_out is not None:
         held_out_predicted = predicted(held_out[0])
         accuracies["held_out_accuracy"] = accuracy_by_action(held_out_predicted, held_out[1])
-        values = task.make_expert("labeler").predict_values(held_out[0])
-        if values is not None:
+        expert_values = task.make_expert("labeler").predict_values(held_out[0])
+        if expert_values is not None:
             # The expert's own values say how bad a disagreement is: a gap over half its crash penalty is a
             # predicted crash, where most other disagreements are near ties (IDLE or FASTER on a free road).
-            gap = values.max(axis=1) - values[np.arange(len(values)), held_out_predicted]
+            gap = expert_values.max(axis=1) - expert_values[np.arange(len(expert_values)), held_out_predicted]
             penalty = float(getattr(task.make_expert("labeler"), "crash_penalty", 10.0))
             accuracies["held_out_value_gap"] = round(float(gap.mean()), 4)
             accuracies["held_out_crash_choices"] = round(float(np.mean(gap > penalty / 2)), 4)
@@ -161,14 +161,15 @@ def main(argv: list[str] | None = None) -> None:
         "--variant", nargs=2, action="append", default=[], metavar=("NAME", "JSON"), help="ICoPro arguments to change"
     )
     parser.add_argument("--no-default", action="store_true", help="fit only the --variant settings")
+    parser.add_argument("--held-out", type=int, default=HELD_OUT, help="expert states to measure accuracy on")
     parser.add_argument("--out", type=pathlib.Path, default=None)
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     task = TASKS[args.task]
     n_episodes = args.episodes or task.eval_episodes["full"]
-    observations, actions, expert_return = expert_states(args.task, args.seed, max(args.labels) + HELD_OUT)
-    held_out = observations[-HELD_OUT:], actions[-HELD_OUT:]
-    observations, actions = observations[:-HELD_OUT], actions[:-HELD_OUT]
+    observations, actions, expert_return = expert_states(args.task, args.seed, max(args.labels) + args.held_out)
+    held_out = observations[max(args.labels) :], actions[max(args.labels) :]
+    observations, actions = observations[: max(args.labels)], actions[: max(args.labels)]
 
     def expert_act(obs: Any, info: dict[str, Any]) -> int:
         return int(expert.act(obs[0], info))
@@ -189,7 +190,8 @@ def main(argv: list[str] | None = None) -> None:
     from sb3_icopro.zoo.specs import build_from_spec
 
     variants = [("default", {})] if not args.no_default else []
-    variants += [(name, {key: build_from_spec(value) for key, value in json.loads(text).items()}) for name, text in args.variant]
+    for name, text in args.variant:
+        variants.append((name, {key: build_from_spec(value) for key, value in json.loads(text).items()}))
     for name, overrides in variants:
         for scale in args.observations:
             for n in sorted(args.labels):

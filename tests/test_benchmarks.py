@@ -407,3 +407,24 @@ def test_the_documented_train_commands_are_those_of_benchmark_runs():
             commands.add(shlex.join(command or []))
     for command in documented:
         assert shlex.join(command) in commands, shlex.join(command)
+
+
+def test_bc_ceiling_fits_each_variant_and_scale(tmp_path):
+    out = tmp_path / "bc.json"
+    run(
+        str(BENCHMARKS / "bc_ceiling.py"), "--task", "cartpole-zero", "--labels", "20", "40", "--held-out", "30",
+        "--episodes", "1", "--observations", "raw", "standardized", "--variant", "wide-margin", '{"margin": 2.0}',
+        "--out", str(out),
+    )  # fmt: skip
+    report = json.loads(out.read_text())
+    fits = report["fits"]
+    assert [(fit["variant"], fit["observations"], fit["labels"]) for fit in fits] == [
+        (variant, scale, labels)
+        for variant in ("default", "wide-margin")
+        for scale in ("raw", "standardized")
+        for labels in (20, 40)
+    ]
+    assert fits[-1]["overrides"] == {"margin": 2.0} and fits[0]["overrides"] == {}
+    for fit in fits:
+        assert 0.0 <= fit["held_out_accuracy"]["all"] <= 1.0 and fit["train_accuracy"]["all"] >= 0.9
+        assert fit["true_return"] > 0

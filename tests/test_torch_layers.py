@@ -7,7 +7,7 @@ from stable_baselines3.common.envs import FakeImageEnv
 from stable_baselines3.common.torch_layers import NatureCNN
 
 from sb3_icopro import ICoPro
-from sb3_icopro.common.torch_layers import SmallAtariCNN
+from sb3_icopro.common.torch_layers import EgoAttentionExtractor, SmallAtariCNN
 
 
 def test_small_cnn_on_atari_frames_is_smaller_than_nature_cnn():
@@ -55,3 +55,47 @@ def test_icopro_with_small_cnn_learns_and_reloads(tmp_path):
     obs, _ = env.reset(seed=0)
     obs = obs.transpose(2, 0, 1)[None]  # channel-first, as the policy's VecTransposeImage makes it
     np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
+
+
+def vehicle_rows(n_rows: int = 5, n_features: int = 7, seed: int = 0) -> th.Tensor:
+    """Random Kinematics-like rows, every vehicle present (column 0 is the presence feature)."""
+    rows = th.as_tensor(np.random.default_rng(seed).uniform(-1, 1, (2, n_rows, n_features)), dtype=th.float32)
+    rows[..., 0] = 1.0
+    return rows
+
+
+def test_ego_attention_judges_vehicles_whatever_their_slot():
+    extractor = EgoAttentionExtractor(gym.spaces.Box(-1.0, 1.0, (35,), np.float32))
+    rows = vehicle_rows()
+    features = extractor(rows.flatten(1))
+    assert features.shape == (2, 128) and extractor.features_dim == 128
+    swapped = rows[:, [0, 3, 2, 1, 4]]  # two other vehicles trade slots
+    assert th.allclose(extractor(swapped.flatten(1)), features, atol=1e-6)
+    ego_changed = rows.clone()
+    ego_changed[:, 0, 1] += 0.5
+    assert not th.allclose(extractor(ego_changed.flatten(1)), features)
+
+
+def test_ego_attention_ignores_absent_vehicles():
+    extractor = EgoAttentionExtractor(gym.spaces.Box(-1.0, 1.0, (5, 7), np.float32))
+    rows = vehicle_rows()
+    rows[:, 4, 0] = 0.0  # the last slot is empty: whatever else it holds must not matter
+    features = extractor(rows)
+    rows[:, 4, 1:] = th.randn(2, 6)
+    assert th.allclose(extractor(rows), features, atol=1e-6)
+    rows[:, 1:, 0] = 0.0  # only the ego vehicle: still finite
+    assert bool(th.isfinite(extractor(rows)).all())
+
+
+@pytest.mark.parametrize(
+    "space, kwargs, message",
+    [
+        (gym.spaces.Box(-1.0, 1.0, (34,), np.float32), {}, "does not split into 5 vehicle rows"),
+        (gym.spaces.Box(-1.0, 1.0, (35,), np.float32), {"n_heads": 3}, "must divide embed_dim"),
+        (gym.spaces.Box(-1.0, 1.0, (35,), np.float32), {"presence_feature": 7}, "not a column of 7 features"),
+        (gym.spaces.Discrete(3), {}, "needs a Box of vehicle rows"),
+    ],
+)
+def test_ego_attention_rejects_what_it_cannot_split(space, kwargs, message):
+    with pytest.raises((TypeError, ValueError), match=message):
+        EgoAttentionExtractor(space, **kwargs)

@@ -1,4 +1,4 @@
-"""Feature extractors for image observations, next to SB3's own (``stable_baselines3.common.torch_layers``)."""
+"""Feature extractors for images and for lists of vehicles, next to SB3's own (``stable_baselines3.common.torch_layers``)."""
 
 from __future__ import annotations
 
@@ -45,3 +45,61 @@ class SmallAtariCNN(BaseFeaturesExtractor):
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
         return self.linear(self.cnn(observations))
+
+
+class EgoAttentionExtractor(BaseFeaturesExtractor):
+    """Ego-attention over the rows of a vehicle-list observation (highway-env's ``Kinematics``), after Leurent and
+    Mercier 2019 ("Social Attention for Autonomous Decision-Making in Dense Traffic").
+
+    Every row (the ego vehicle first, then the observed vehicles) is embedded by the same MLP; the ego row's
+    embedding then attends over all rows (``torch.nn.MultiheadAttention``), rows whose presence feature is 0 masked
+    out. The features are the ego embedding and the attention's output, side by side. Unlike an MLP on the flattened
+    list, the same weights judge every vehicle, whatever its slot in the list. Use it with
+    ``policy_kwargs=dict(features_extractor_class=EgoAttentionExtractor)``.
+
+    :param observation_space: a Box of shape ``(vehicles_count, n_features)`` or its flattened
+        ``(vehicles_count * n_features,)``
+    :param vehicles_count: rows of the observation (used to unflatten a flat one)
+    :param embed_dim: units of the row embedding and of the attention
+    :param n_heads: attention heads (must divide ``embed_dim``)
+    :param presence_feature: the column that says whether a row holds a vehicle (> 0.5), or ``None`` when every row
+        does
+    """
+
+    def __init__(
+        self,
+        observation_space: gym.Space,
+        vehicles_count: int = 5,
+        embed_dim: int = 64,
+        n_heads: int = 4,
+        presence_feature: int | None = 0,
+    ) -> None:
+        if not isinstance(observation_space, gym.spaces.Box) or len(observation_space.shape) not in (1, 2):
+            raise TypeError(f"EgoAttentionExtractor needs a Box of vehicle rows, flat or 2-D, got {observation_space}")
+        size = int(observation_space.shape[-1]) * (int(observation_space.shape[0]) if len(observation_space.shape) == 2 else 1)
+        if len(observation_space.shape) == 2:
+            vehicles_count = int(observation_space.shape[0])
+        if vehicles_count < 1 or size % vehicles_count:
+            raise ValueError(f"An observation of {size} values does not split into {vehicles_count} vehicle rows")
+        if embed_dim % n_heads:
+            raise ValueError(f"n_heads ({n_heads}) must divide embed_dim ({embed_dim})")
+        super().__init__(observation_space, features_dim=2 * embed_dim)
+        self.vehicles_count, self.n_features = vehicles_count, size // vehicles_count
+        if presence_feature is not None and not 0 <= presence_feature < self.n_features:
+            raise ValueError(f"presence_feature {presence_feature} is not a column of {self.n_features} features")
+        self.presence_feature = presence_feature
+        self.embedding = nn.Sequential(
+            nn.Linear(self.n_features, embed_dim), nn.ReLU(), nn.Linear(embed_dim, embed_dim), nn.ReLU()
+        )
+        self.attention = nn.MultiheadAttention(embed_dim, n_heads, batch_first=True)
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        rows = observations.reshape(-1, self.vehicles_count, self.n_features)
+        embedded = self.embedding(rows)
+        absent = th.zeros(rows.shape[:2], dtype=th.bool, device=rows.device)
+        if self.presence_feature is not None:
+            absent = rows[..., self.presence_feature] <= 0.5
+            absent[:, 0] = False  # the ego row always takes part, so no query attends to nothing
+        ego = embedded[:, :1]
+        attended, _ = self.attention(ego, embedded, embedded, key_padding_mask=absent, need_weights=False)
+        return th.cat([ego, attended], dim=2).flatten(1)
