@@ -105,6 +105,38 @@ def label_fit(
     )
 
 
+def action_label_fit(
+    distance_to_label: np.ndarray,
+    distance_to_agent: np.ndarray,
+    is_correction: np.ndarray,
+    tolerance: float,
+    q_margins: np.ndarray | None = None,
+) -> LabelFit:
+    """How a continuous-action policy's deterministic actions fit the labels (the analogue of :func:`label_fit`).
+
+    A correction agrees when the policy's action is closer to the label than to the agent's rejected action; an
+    "all good" label (label = agent action) agrees when the policy's action lies within ``tolerance`` of it. The
+    margin, over corrections only (an "all good" label has no rejected action), is ``Q(s, a^L) - Q(s, a_agent)``.
+
+    :param distance_to_label: (N,) distance of the policy's action to each label (e.g.
+        :func:`~sb3_icopro.common.losses.action_distance`)
+    :param distance_to_agent: (N,) its distance to the agent's action there
+    :param is_correction: (N,) True for a correction, False for an "all good" label
+    :param tolerance: the largest distance at which an "all good" label counts as followed
+    :param q_margins: (N,) ``Q(s, a^L) - Q(s, a_agent)`` per label, if known
+    """
+    is_correction = np.asarray(is_correction, dtype=bool)
+    agrees = np.where(is_correction, distance_to_label < distance_to_agent, distance_to_label <= tolerance)
+    margins = np.full(len(agrees), np.nan) if q_margins is None else np.asarray(q_margins, dtype=np.float64)
+    return LabelFit(
+        agreement=_mean(agrees),
+        agreement_corrections=_mean(agrees[is_correction]),
+        agreement_all_good=_mean(agrees[~is_correction]),
+        margin=float("nan"),
+        margin_corrections=_mean(margins[is_correction]),
+    )
+
+
 def action_shares(actions: np.ndarray, n_actions: int) -> np.ndarray:
     """(n_actions,) share of each action among ``actions``."""
     counts = np.bincount(np.asarray(actions, dtype=np.int64).reshape(-1), minlength=n_actions)[:n_actions]
@@ -119,10 +151,24 @@ def action_log_names(n_actions: int, action_names: Sequence[str] | None) -> list
     return [name or f"action_{index}" for index, name in enumerate(names)]
 
 
-def disagreement_share(agent_actions: Sequence[np.ndarray], labeler_actions: Sequence[np.ndarray | None]) -> float | None:
-    """Share of queried states where the labeler's own choice differs from the agent's; ``None`` if it never says."""
+def _differ_exactly(agent: np.ndarray, own: np.ndarray) -> np.ndarray:
+    return np.asarray(agent).reshape(-1) != np.asarray(own).reshape(-1)
+
+
+def disagreement_share(
+    agent_actions: Sequence[np.ndarray],
+    labeler_actions: Sequence[np.ndarray | None],
+    differ: Callable[[np.ndarray, np.ndarray], np.ndarray] = _differ_exactly,
+) -> float | None:
+    """Share of queried states where the labeler's own choice differs from the agent's; ``None`` if it never says.
+
+    :param agent_actions: per query, the agent's actions
+    :param labeler_actions: per query, the labeler's own actions there, or ``None`` where it cannot say
+    :param differ: (agent, labeler) actions of one query -> per state, whether they differ (default: not equal,
+        for discrete actions)
+    """
     pairs = [(agent, own) for agent, own in zip(agent_actions, labeler_actions, strict=True) if own is not None]
     if not pairs:
         return None
-    differs = np.concatenate([np.asarray(agent).reshape(-1) != np.asarray(own).reshape(-1) for agent, own in pairs])
+    differs = np.concatenate([differ(agent, own) for agent, own in pairs])
     return float(differs.mean())

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
+from gymnasium import spaces
 
 Observation = np.ndarray | dict[str, np.ndarray]
 
@@ -155,14 +156,30 @@ class LabelSink(Protocol):
         """Durably store the validated answers to ``queries``; return only once they are safe."""
 
 
-def validate_corrections(queries: Sequence[Query], corrections: Sequence[Correction], n_actions: int) -> None:
+def validate_corrections(
+    queries: Sequence[Query],
+    corrections: Sequence[Correction],
+    n_actions: int | None = None,
+    action_space: spaces.Space | None = None,
+) -> None:
     """Check a labeler's answers against the contract before anything is stored.
 
     :param queries: the queries that were asked
     :param corrections: the labeler's answers
-    :param n_actions: size of the discrete action space
+    :param n_actions: size of the discrete action space (give it or ``action_space``)
+    :param action_space: the action space: ``Discrete``, or ``Box`` (each corrective action is then a vector of the
+        space's shape, finite, within its bounds)
     :raises InvalidCorrectionError: naming the query and step at fault
     """
+    space: int | spaces.Box
+    if isinstance(action_space, spaces.Box):
+        space = action_space
+    elif isinstance(action_space, spaces.Discrete):
+        space = int(action_space.n)
+    elif n_actions is not None and action_space is None:
+        space = n_actions
+    else:
+        raise TypeError(f"validate_corrections needs n_actions or a Discrete or Box action_space, got {action_space!r}")
     if not isinstance(corrections, Sequence) or len(corrections) != len(queries):
         got = len(corrections) if isinstance(corrections, Sequence) else type(corrections).__name__
         raise InvalidCorrectionError(f"The labeler must return one Correction per query: {len(queries)} asked, got {got}")
@@ -175,9 +192,34 @@ def validate_corrections(queries: Sequence[Query], corrections: Sequence[Correct
                 raise InvalidCorrectionError(f"{where}: step index {step!r} is not an integer")
             if not 0 <= step < len(query):
                 raise InvalidCorrectionError(f"{where}: step {step} is outside the segment (length {len(query)})")
+            if isinstance(space, spaces.Box):
+                problem = box_action_problem(action, space)
+                if problem is not None:
+                    raise InvalidCorrectionError(f"{where}, step {step}: {problem}")
+                continue
             if isinstance(action, bool) or not isinstance(action, int | np.integer):
                 raise InvalidCorrectionError(f"{where}, step {step}: action {action!r} is not an integer")
-            if not 0 <= action < n_actions:
+            if not 0 <= action < space:
                 raise InvalidCorrectionError(
-                    f"{where}, step {step}: action {action} is outside the action space (0..{n_actions - 1})"
+                    f"{where}, step {step}: action {action} is outside the action space (0..{space - 1})"
                 )
+
+
+def box_action_problem(action: Any, action_space: spaces.Box) -> str | None:
+    """What is wrong with ``action`` as an action of the Box ``action_space`` (its shape, a value that is not
+    finite, or one outside the bounds), or ``None`` when it is a valid action."""
+    try:
+        array = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError):
+        return f"action {action!r} is not a vector of numbers"
+    if array.shape != action_space.shape:
+        return f"action {action!r} has shape {array.shape}, the action space {action_space.shape}"
+    if not np.all(np.isfinite(array)):
+        return f"action {array.tolist()} is not finite"
+    outside = (array < action_space.low) | (array > action_space.high)
+    if np.any(outside):
+        return (
+            f"action {array.tolist()} is outside the action space's bounds "
+            f"[{action_space.low.tolist()}, {action_space.high.tolist()}] at {np.flatnonzero(outside).tolist()}"
+        )
+    return None
