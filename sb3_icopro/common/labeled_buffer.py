@@ -3,6 +3,9 @@
 Each label remembers where it came from in the environment replay buffer, so the propagation phase can replace the
 pseudo-label a^TGT of a labeled transition by its stored label. When the replay buffer wraps around and overwrites
 that transition, the link is dropped but the label stays.
+
+Actions are integers for a Discrete action space and float vectors for a Box one (as the labeler gave them, in the
+env's own units, not scaled to [-1, 1]); an unknown agent action is -1, or a row of NaN for a Box space.
 """
 
 from __future__ import annotations
@@ -26,8 +29,9 @@ from sb3_icopro.labelers.base import Observation, observation_length
 SCHEMA_VERSION = 1
 _META_KEY = "__meta__"
 _OBS_PREFIX = "observations"
-# Per-label integer fields, all of shape (capacity,).
+# Per-label fields, all of shape (capacity,), except the actions' for a Box space: (capacity, *action_shape) floats.
 _FIELDS = ("actions", "agent_actions", "is_correction", "iteration", "segment", "step", "env_position", "env_index")
+_ACTION_FIELDS = ("actions", "agent_actions")
 
 
 class LabelBufferFullError(RuntimeError):
@@ -39,7 +43,7 @@ class LabeledBuffer:
 
     :param capacity: the most labels it can hold (labels are never evicted)
     :param observation_space: the policy's observation space
-    :param action_space: the discrete action space
+    :param action_space: the action space: Discrete (integer labels) or Box (float vectors)
     :param device: where sampled tensors go
     """
 
@@ -47,13 +51,13 @@ class LabeledBuffer:
         self,
         capacity: int,
         observation_space: spaces.Space,
-        action_space: spaces.Discrete,
+        action_space: spaces.Discrete | spaces.Box,
         device: th.device | str = "auto",
     ) -> None:
         if capacity < 1:
             raise ValueError(f"LabeledBuffer capacity must be >= 1, got {capacity}")
-        if not isinstance(action_space, spaces.Discrete):
-            raise TypeError(f"LabeledBuffer needs a Discrete action space, got {action_space}")
+        if not isinstance(action_space, spaces.Discrete | spaces.Box):
+            raise TypeError(f"LabeledBuffer needs a Discrete or Box action space, got {action_space}")
         self.capacity = capacity
         self.observation_space = observation_space
         self.action_space = action_space
@@ -70,6 +74,9 @@ class LabeledBuffer:
             self.observations = np.zeros((capacity, *obs_shape), dtype=observation_space.dtype)  # type: ignore[misc]
         for name in _FIELDS:
             setattr(self, name, np.full(capacity, -1, dtype=np.int64))
+        if isinstance(action_space, spaces.Box):
+            for name in _ACTION_FIELDS:
+                setattr(self, name, np.full((capacity, *action_space.shape), np.nan, dtype=np.float32))
         self.env_links = np.full((0, 1), -1, dtype=np.int64)
 
     # ----------------------------------------------------------------------------------------------- links to D_env
@@ -100,9 +107,17 @@ class LabeledBuffer:
         self.env_links[position] = -1
 
     def label_actions_at(self, positions: np.ndarray, env_indices: np.ndarray) -> np.ndarray:
-        """Stored label action of each (position, env) transition, -1 where it has none."""
+        """Stored label action of each (position, env) transition, -1 where it has none (a row of NaN for Box)."""
         links = self.env_links[positions, env_indices]
+        if self.is_box:
+            linked = (links >= 0).reshape(-1, *([1] * len(self.actions.shape[1:])))  # type: ignore[attr-defined]
+            return np.where(linked, self.actions[np.maximum(links, 0)], np.nan)  # type: ignore[attr-defined]
         return np.where(links >= 0, self.actions[np.maximum(links, 0)], -1)  # type: ignore[attr-defined]
+
+    @property
+    def is_box(self) -> bool:
+        """Whether the labels are float action vectors (a Box action space)."""
+        return isinstance(self.action_space, spaces.Box)
 
     def corrected_at(self, positions: np.ndarray, env_indices: np.ndarray) -> np.ndarray:
         """Whether each (position, env) transition carries a correction (not an "all good" label)."""
@@ -125,8 +140,9 @@ class LabeledBuffer:
         """Append labels; all or nothing.
 
         :param observations: ``(N, *obs_shape)`` labeled states, raw as the environment buffer stores them
-        :param actions: (N,) corrective actions
-        :param agent_actions: (N,) what the agent did there (-1 when unknown)
+        :param actions: (N,) corrective actions; ``(N, *action_shape)`` within the bounds for a Box space
+        :param agent_actions: (N,) what the agent did there (-1 when unknown); for a Box space
+            ``(N, *action_shape)`` (NaN when unknown)
         :param is_correction: (N,) True for a correction, False for an "all good" label
         :param iteration: the iteration that produced them
         :param segment: the segment index within the iteration
@@ -136,12 +152,26 @@ class LabeledBuffer:
         :return: the indices of the new labels
         :raises LabelBufferFullError: when the labels do not fit
         """
-        actions = np.asarray(actions, dtype=np.int64).reshape(-1)
-        n = len(actions)
+        if isinstance(self.action_space, spaces.Box):
+            actions = self._box_actions(actions, "Label actions")
+            agent_actions = None if agent_actions is None else self._box_actions(agent_actions, "Agent actions", len(actions))
+            n = len(actions)
+            bad = ~np.isfinite(actions).all(axis=1) | (actions < self.action_space.low.reshape(1, -1)).any(axis=1)
+            bad |= (actions > self.action_space.high.reshape(1, -1)).any(axis=1)
+            if bad.any():
+                raise ValueError(
+                    f"Label actions must be finite and within the action space's bounds [{self.action_space.low.tolist()}, "
+                    f"{self.action_space.high.tolist()}]; labels {np.flatnonzero(bad).tolist()} are not: "
+                    f"{actions[bad].tolist()}"
+                )
+        else:
+            actions = np.asarray(actions, dtype=np.int64).reshape(-1)
+            n = len(actions)
         if observation_length(observations) != n:
             raise ValueError(f"{observation_length(observations)} observations for {n} actions")
-        if n and (actions.min() < 0 or actions.max() >= self.action_space.n):
-            raise ValueError(f"Label actions must lie in 0..{self.action_space.n - 1}, got {actions.tolist()}")
+        space = self.action_space
+        if isinstance(space, spaces.Discrete) and n and (actions.min() < 0 or actions.max() >= space.n):
+            raise ValueError(f"Label actions must lie in 0..{space.n - 1}, got {actions.tolist()}")
         if self.size + n > self.capacity:
             raise LabelBufferFullError(
                 f"The labeled buffer holds {self.size} of {self.capacity} labels and cannot take {n} more; "
@@ -166,11 +196,23 @@ class LabeledBuffer:
             "env_index": np.full(n, env_index if env_positions is not None else -1),
         }
         for name, value in values.items():
-            getattr(self, name)[indices] = np.asarray(value, dtype=np.int64).reshape(-1)
+            if self.is_box and name in _ACTION_FIELDS:
+                getattr(self, name)[indices] = np.nan if value is default else value
+            else:
+                getattr(self, name)[indices] = np.asarray(value, dtype=np.int64).reshape(-1)
         self.size += n
         if env_positions is not None and len(self.env_links):
             self.env_links[np.asarray(env_positions), env_index] = indices
         return indices
+
+    def _box_actions(self, actions: np.ndarray, what: str, n: int | None = None) -> np.ndarray:
+        """``actions`` as an ``(N, *action_shape)`` float32 array, or a ValueError naming the wrong shape."""
+        shape = tuple(self.action_space.shape or ())
+        array = np.asarray(actions, dtype=np.float32)
+        if array.shape[1:] != shape or (n is not None and len(array) != n):
+            expected = f"({n if n is not None else 'N'}, {', '.join(map(str, shape))})"
+            raise ValueError(f"{what} must have shape {expected} for the action space {self.action_space}, got {array.shape}")
+        return array
 
     # ---------------------------------------------------------------------------------------------------- sampling
     def __len__(self) -> int:
@@ -282,6 +324,12 @@ class LabeledBuffer:
             expected, got = self.observations.shape[1:], None if obs is None else obs.shape[1:]
         if got != expected:
             raise ValueError(f"{source}: observation shape {got} does not match this model's {expected}")
+        for name in _ACTION_FIELDS:
+            if arrays[name].shape[1:] != getattr(self, name).shape[1:]:
+                raise ValueError(
+                    f"{source}: {name} of shape {arrays[name].shape[1:]} per label do not match this model's "
+                    f"{getattr(self, name).shape[1:]} (action space {self.action_space})"
+                )
         if self.size + n > self.capacity:
             raise LabelBufferFullError(f"{source}: {n} labels do not fit ({self.size} of {self.capacity} used)")
         indices = self.add(

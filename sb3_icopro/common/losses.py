@@ -1,6 +1,8 @@
-"""The losses ICoPro and its baselines combine."""
+"""The losses ICoPro and its baselines combine: pure functions on tensors."""
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import torch as th
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
@@ -39,3 +41,78 @@ def td_targets(next_q_values_target: th.Tensor, samples: ReplayBufferSamples, ga
 def td_loss(q_taken: th.Tensor, target: th.Tensor) -> th.Tensor:
     """Huber TD loss, as in SB3's DQN."""
     return F.smooth_l1_loss(q_taken, target)
+
+
+def proxy_value_loss(q_label: th.Tensor, q_agent: th.Tensor, rejected: th.Tensor) -> th.Tensor:
+    """PVP's proxy-value loss: the label's value is pushed to +1, the rejected agent action's to -1.
+
+    :param q_label: (N,) Q(s, a^L) of the labeled states
+    :param q_agent: (N,) Q(s, a) of the agent's action there
+    :param rejected: (N,) whether the agent's action was rejected (a correction); elsewhere (an "all good" label, or
+        an unknown agent action) its value is not pushed
+    :return: mean over the batch of (Q(s, a^L) - 1)^2 + rejected * (Q(s, a) + 1)^2
+    """
+    positive = F.mse_loss(q_label, th.ones_like(q_label), reduction="none")
+    negative = F.mse_loss(q_agent, -th.ones_like(q_agent), reduction="none") * rejected
+    return (positive + negative).mean()
+
+
+# Continuous actions (ICoProSAC, PVPTD3). Actions here are scaled to [-1, 1], as SB3's actors and buffers hold them.
+
+
+def action_distance(actions: th.Tensor, other: th.Tensor) -> th.Tensor:
+    """How far apart two batches of scaled actions are: half their largest coordinate difference, in [0, 1].
+
+    0 for equal actions, 1 for opposite corners of the action box; a share of the action range, whatever the
+    number of action dimensions.
+
+    :param actions: (N, action_dim) actions in [-1, 1]
+    :param other: (N, action_dim) actions in [-1, 1]
+    :return: (N,) distances
+    """
+    return 0.5 * (actions - other).abs().flatten(1).max(dim=1).values
+
+
+def _weighted_mean(per_label: th.Tensor, weights: th.Tensor | None) -> th.Tensor:
+    if weights is not None:
+        per_label = per_label * weights.reshape(-1)
+    return per_label.mean()
+
+
+def actor_label_loss(actions: th.Tensor, label_actions: th.Tensor, weights: th.Tensor | None = None) -> th.Tensor:
+    """Squared error between the actor's deterministic (squashed) actions and the labels, averaged over the batch.
+
+    ``mean_i w_i * ||mu(s_i) - a_i||^2``. Chosen over the tanh-Gaussian's negative log-likelihood: it is bounded
+    (at most 4 per dimension), its gradient does not blow up for labels on the bounds of the action box (where
+    atanh is infinite), and it does not act on the policy's spread, which SAC's entropy term sets.
+
+    :param actions: (N, action_dim) the actor's deterministic actions, scaled to [-1, 1]
+    :param label_actions: (N, action_dim) the labels, scaled the same way
+    :param weights: (N,) weight of each label's term; None: all 1
+    """
+    return _weighted_mean((actions - label_actions).pow(2).flatten(1).sum(dim=1), weights)
+
+
+def critic_margin_loss(
+    q_labels: Sequence[th.Tensor],
+    q_rejected: Sequence[th.Tensor],
+    margins: th.Tensor,
+    weights: th.Tensor | None = None,
+) -> th.Tensor:
+    """The large-margin loss for one rejected action per state: ``max(0, Q(s, a) + m - Q(s, a^L))``.
+
+    Averaged over the batch, then over the critics (SAC and TD3 keep two). It is 0 exactly when every critic
+    values the label above the rejected action by at least the state's margin.
+
+    :param q_labels: per critic, (N, 1) or (N,) Q(s, a^L)
+    :param q_rejected: per critic, Q(s, a) of the rejected action, same shape
+    :param margins: (N,) the required gap of each state, in units of Q (0: no term for that state)
+    :param weights: (N,) weight of each state's term; None: all 1
+    """
+    if len(q_labels) != len(q_rejected) or not q_labels:
+        raise ValueError(f"One Q(s, a^L) and one Q(s, a) per critic: got {len(q_labels)} and {len(q_rejected)}")
+    losses = [
+        _weighted_mean(F.relu(rejected.reshape(-1) + margins.reshape(-1) - label.reshape(-1)), weights)
+        for label, rejected in zip(q_labels, q_rejected, strict=True)
+    ]
+    return th.stack(losses).mean()

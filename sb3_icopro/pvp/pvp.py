@@ -8,9 +8,9 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.dqn.policies import DQNPolicy
-from torch.nn import functional as F
 
 from sb3_icopro.common.corrective_dqn import CorrectiveDQN, PropagationBatch
+from sb3_icopro.common.losses import proxy_value_loss
 
 
 class PVP(CorrectiveDQN):
@@ -66,6 +66,4 @@ def pvp_loss(q_values: th.Tensor, label_actions: th.Tensor, agent_actions: th.Te
     q_label = q_values.gather(1, label_actions.long().view(-1, 1)).squeeze(1)
     wrong = (agent_actions >= 0) & (agent_actions != label_actions)
     q_agent = q_values.gather(1, agent_actions.clamp(min=0).long().view(-1, 1)).squeeze(1)
-    positive = F.mse_loss(q_label, th.ones_like(q_label), reduction="none")
-    negative = F.mse_loss(q_agent, -th.ones_like(q_agent), reduction="none") * wrong
-    return (positive + negative).mean()
+    return proxy_value_loss(q_label, q_agent, wrong)
