@@ -13,8 +13,9 @@ from sb3_icopro.common.query_selection import (
 )
 from sb3_icopro.dqfd import DQfD
 from sb3_icopro.icopro import ICoPro
+from sb3_icopro.icopro_sac import ICoProSAC
 from sb3_icopro.labelers import Correction, Labeler, LabelerCallback, OracleLabeler, Query
-from sb3_icopro.pvp import PVP
+from sb3_icopro.pvp import PVP, PVPTD3
 from sb3_icopro.rlif import RLIF
 
 with open(os.path.join(os.path.dirname(__file__), "version.txt")) as file_handler:
@@ -22,11 +23,13 @@ with open(os.path.join(os.path.dirname(__file__), "version.txt")) as file_handle
 
 __all__ = [
     "PVP",
+    "PVPTD3",
     "RLIF",
     "Correction",
     "DQfD",
     "DisagreementSelector",
     "ICoPro",
+    "ICoProSAC",
     "LabeledBuffer",
     "Labeler",
     "LabelerCallback",

@@ -1,0 +1,143 @@
+"""The continuous-action side of the corrective loop: what ICoProSAC and PVPTD3 share.
+
+Labels hold action vectors in the env's own units, as the labeler gave them; SB3's actors, critics and replay
+buffers work on actions scaled to [-1, 1], so labels are scaled when they are used. Distances between actions are
+:func:`~sb3_icopro.common.losses.action_distance` on the scaled actions: shares of the action range.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch as th
+
+from sb3_icopro.common.corrective import CorrectiveAlgorithm
+from sb3_icopro.common.diagnostics import LabelFit, action_label_fit
+from sb3_icopro.common.losses import action_distance
+from sb3_icopro.common.query_selection import in_batches
+
+
+@dataclass
+class LabelBatch:
+    """Labels drawn from the labeled buffer, ready for the losses (actions scaled to [-1, 1]).
+
+    :param observations: the labeled states, normalised as the networks see them
+    :param label_actions: (N, action_dim) the labels
+    :param agent_actions: (N, action_dim) the agent's actions there (the label where unknown)
+    :param rejected: (N,) 1.0 where the agent's action was rejected (a correction with a known agent action)
+    :param weights: (N,) the ``correction_share`` weights, or None
+    """
+
+    observations: th.Tensor | dict[str, th.Tensor]
+    label_actions: th.Tensor
+    agent_actions: th.Tensor
+    rejected: th.Tensor
+    weights: th.Tensor | None
+
+
+class CorrectiveActorCritic(CorrectiveAlgorithm):
+    """Mixin for SB3's SAC and TD3 (``class X(CorrectiveActorCritic, SAC)``): Box actions, labels as vectors.
+
+    The subclass sets ``label_tolerance`` (a distance, a share of the action range) before ``_setup_model``.
+    """
+
+    label_tolerance: float
+
+    def _check_hyperparameters(self) -> None:
+        super()._check_hyperparameters()
+        if isinstance(self.query_selection, str) and self.query_selection != "uniform":
+            raise ValueError(
+                f"{type(self).__name__} supports query_selection='uniform' or a QuerySelector: the named selectors "
+                f"score segments with a discrete Q-network (got {self.query_selection!r})"
+            )
+        if not 0.0 <= self.label_tolerance <= 1.0:
+            raise ValueError(f"label_tolerance must lie in [0, 1] (a share of the action range), got {self.label_tolerance}")
+
+    # ------------------------------------------------------------------------------------------------ actions
+    def stored_actions(self, positions: np.ndarray, env_index: int) -> np.ndarray:
+        """The agent's actions at ``positions`` of env ``env_index`` in the env's units, ``(T, *action_shape)``."""
+        assert self.replay_buffer is not None
+        return self.policy.unscale_action(self.replay_buffer.actions[positions, env_index]).astype(np.float32)
+
+    def scaled_actions(self, actions: np.ndarray) -> th.Tensor:
+        """Actions in the env's units -> float tensor scaled to [-1, 1], on the model's device."""
+        return th.as_tensor(self.policy.scale_action(np.asarray(actions)), dtype=th.float32, device=self.device)
+
+    def deterministic_actions(self, observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
+        """The policy's deterministic (mean, squashed) actions, scaled to [-1, 1], with gradients."""
+        return self.policy._predict(observations, deterministic=True)
+
+    def actions_differ(self, agent_actions: np.ndarray, labeler_actions: np.ndarray) -> np.ndarray:
+        """Whether the labeler's own action is farther than ``label_tolerance`` from the agent's, per state."""
+        distance = action_distance(self.scaled_actions(agent_actions), self.scaled_actions(labeler_actions))
+        return (distance > self.label_tolerance).cpu().numpy()
+
+    # ------------------------------------------------------------------------------------------------- labels
+    def label_batch(self, indices: np.ndarray, correction_share: float | None = None) -> LabelBatch:
+        """The labels at ``indices`` of the labeled buffer, scaled and weighted for the losses."""
+        labels = self.labeled_buffer
+        observations, _ = labels.get(indices, self._vec_normalize_env)
+        label_actions = labels.actions[indices]  # type: ignore[attr-defined]
+        agent_actions = labels.agent_actions[indices]  # type: ignore[attr-defined]
+        known = np.isfinite(agent_actions).reshape(len(indices), -1).all(axis=1)
+        agent_actions = np.where(known.reshape(-1, *([1] * (agent_actions.ndim - 1))), agent_actions, label_actions)
+        rejected = known & (labels.is_correction[indices] == 1)  # type: ignore[attr-defined]
+        return LabelBatch(
+            observations,
+            self.scaled_actions(label_actions),
+            self.scaled_actions(agent_actions),
+            th.as_tensor(rejected, dtype=th.float32, device=self.device),
+            labels.balance_weights(indices, correction_share),
+        )
+
+    def min_q(self, observations: th.Tensor | dict[str, th.Tensor], actions: th.Tensor) -> th.Tensor:
+        """(N, 1) the smallest of the critics' Q(s, a)."""
+        return th.cat(self.critic(observations, actions), dim=1).min(dim=1, keepdim=True).values  # type: ignore[attr-defined]
+
+    # ------------------------------------------------------------------------------------------- diagnostics
+    def label_fit(self) -> LabelFit | None:
+        """How the deterministic policy fits every label held (see
+        :func:`~sb3_icopro.common.diagnostics.action_label_fit`)."""
+        n = len(self.labeled_buffer)
+        if n == 0:
+            return None
+        batch = self.label_batch(np.arange(n))
+        with th.no_grad():
+            actions = th.as_tensor(in_batches(self.deterministic_actions, batch.observations), device=self.device)
+            q_margins = self.min_q(batch.observations, batch.label_actions) - self.min_q(
+                batch.observations, batch.agent_actions
+            )
+        is_correction = self.labeled_buffer.is_correction[:n] == 1  # type: ignore[attr-defined]
+        return action_label_fit(
+            action_distance(actions, batch.label_actions).cpu().numpy(),
+            action_distance(actions, batch.agent_actions).cpu().numpy(),
+            is_correction,
+            self.label_tolerance,
+            q_margins.reshape(-1).cpu().numpy(),
+        )
+
+    def log_greedy_actions(self) -> None:
+        """Record the mean and spread of each coordinate of the deterministic action on the newest iteration's
+        states, in the env's units (``diagnostics/greedy_mean_<i>``, ``diagnostics/greedy_std_<i>``)."""
+        observations = self.newest_observations()
+        self.policy.set_training_mode(False)
+        actions = in_batches(self.deterministic_actions, observations)
+        self.policy.set_training_mode(True)
+        actions = self.policy.unscale_action(actions.reshape(len(actions), -1))
+        for index, (mean, std) in enumerate(zip(actions.mean(axis=0), actions.std(axis=0), strict=True)):
+            self.logger.record(f"diagnostics/greedy_mean_{index}", float(mean))
+            self.logger.record(f"diagnostics/greedy_std_{index}", float(std))
+
+    # ------------------------------------------------------------------------------------------------- steps
+    @staticmethod
+    def optimizer_step(optimizers: list[th.optim.Optimizer], loss: th.Tensor) -> None:
+        """One gradient step of ``loss`` with each of ``optimizers``."""
+        for optimizer in optimizers:
+            optimizer.zero_grad()
+        loss.backward()
+        for optimizer in optimizers:
+            optimizer.step()
+
+
+__all__ = ["CorrectiveActorCritic", "LabelBatch"]

@@ -1,0 +1,361 @@
+"""ICoProSAC: ICoPro's phases for continuous actions, on SB3's SAC (see docs/icopro.md, "Continuous actions")."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3 import SAC
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples, Schedule
+from stable_baselines3.common.utils import get_parameters_by_name, polyak_update
+from stable_baselines3.sac.policies import Actor, SACPolicy
+from torch.nn import functional as F
+
+from sb3_icopro.common.corrective import PropagationBatch, reject_replaced_keywords
+from sb3_icopro.common.corrective_actor_critic import CorrectiveActorCritic, LabelBatch
+from sb3_icopro.common.losses import action_distance, actor_label_loss, critic_margin_loss
+from sb3_icopro.common.query_selection import QuerySelection
+from sb3_icopro.common.segments import SegmentAlignment
+from sb3_icopro.labelers.base import Labeler, LabelSink
+
+
+class ICoProSAC(CorrectiveActorCritic, SAC):
+    """ICoPro for continuous actions: a SAC that learns from a proxy reward and a labeler's corrective actions.
+
+    Each iteration collects ``steps_per_iteration`` env steps, then ``train()`` runs ICoPro's phases in order: query
+    the labeler on segments of the newest steps; finetune on the labels alone (the actor towards the labeled
+    actions, the critics so that a label beats the rejected agent action by a margin); copy the actor into the
+    pseudo-label actor; propagate: SAC's losses on the proxy reward plus the label terms and pseudo-label terms
+    (the pseudo-label actor's action, the continuous a^TGT), with weights ``label_weight`` and
+    ``pseudo_label_weight``. ``use_td=False`` is the "labels only" variant.
+
+    The iteration, query and label parameters are those of
+    :class:`~sb3_icopro.common.corrective_dqn.CorrectiveDQN`; the SAC parameters are SB3's, except ``train_freq``
+    (must be left ``None``: an iteration is ``steps_per_iteration`` steps) and ``gradient_steps`` (-1, default:
+    one shuffled pass over the transitions of the last ``propagation_recent_iterations`` iterations).
+
+    :param policy: the policy model (``MlpPolicy``, ``CnnPolicy``, ``MultiInputPolicy``)
+    :param env: the environment, with a Box action space; its reward is the proxy reward
+    :param labeler: where corrections come from; each corrective action is a vector in the env's units
+    :param label_store: where every answer is persisted before it is used (never pickled with the model)
+    :param use_finetune: run the finetune phase (False: the "without finetune" ablation)
+    :param finetune_target_accuracy: the finetune phase stops once this (weighted) share of the labels is fitted:
+        the actor's deterministic action lies within ``label_tolerance`` of the label (ICoPro's reference 0.98)
+    :param finetune_max_epochs: ... or after this many epochs over the labels. Lower than ICoPro's 6000: a
+        regression to labels that contradict each other (a noisy labeler) may never reach the target accuracy
+    :param finetune_learning_rate: Adam learning rate of the finetune phase, state reset each phase (SAC's 3e-4)
+    :param label_weight: w_L, weight of the label terms (actor and critic) in the propagation phase (ICoPro's 0.5)
+    :param pseudo_label_weight: w_T, weight of the pseudo-label terms (ICoPro's 0.5)
+    :param use_pseudo_labels: include the pseudo-label terms (False: the "without a^TGT" ablation)
+    :param use_td: include SAC's losses (False: the "labels only" variant, no proxy reward)
+    :param margin: the critics' margin, in units of Q, between a label and an agent action at the opposite corner
+        of the action box; it shrinks linearly with the distance (see :meth:`critic_label_terms`)
+    :param label_tolerance: the distance (a share of the action range, in [0, 1]) within which an action counts as
+        the label's, for the finetune accuracy and the diagnostics
+    :param correction_share: the share of the label losses' weight that goes to corrections (as in ICoPro);
+        None: every label weighs the same
+    :param _init_setup_model: build the networks now
+    """
+
+    policy: SACPolicy
+    actor: Actor
+    pseudo_label_actor: Actor
+
+    def __init__(
+        self,
+        policy: str | type[SACPolicy],
+        env: GymEnv | str,
+        labeler: Labeler | None = None,
+        label_store: LabelSink | None = None,
+        use_finetune: bool = True,
+        finetune_target_accuracy: float = 0.98,
+        finetune_max_epochs: int = 1000,
+        finetune_learning_rate: float = 3e-4,
+        label_weight: float = 0.5,
+        pseudo_label_weight: float = 0.5,
+        use_pseudo_labels: bool = True,
+        use_td: bool = True,
+        margin: float = 0.5,
+        label_tolerance: float = 0.05,
+        correction_share: float | None = None,
+        learning_rate: float | Schedule = 3e-4,
+        buffer_size: int = 100_000,
+        learning_starts: int = 0,
+        batch_size: int = 256,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] | None = None,
+        gradient_steps: int = -1,
+        action_noise: ActionNoise | None = None,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        n_steps: int = 1,
+        ent_coef: str | float = "auto",
+        target_update_interval: int = 1,
+        target_entropy: str | float = "auto",
+        use_sde: bool = False,
+        sde_sample_freq: int = -1,
+        use_sde_at_warmup: bool = False,
+        steps_per_iteration: int | None = None,
+        segment_length: int = 10,
+        segment_alignment: SegmentAlignment = "start",
+        queries_per_iteration: int = 10,
+        query_selection: QuerySelection = "uniform",
+        max_labels: int | None = None,
+        labeled_buffer_size: int = 100_000,
+        propagation_recent_iterations: int = 100,
+        log_diagnostics: bool = True,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        reject_replaced_keywords(type(self).__name__, {"train_freq": train_freq}, self.replaced_keywords)
+        super().__init__(
+            policy,
+            env,
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=1,  # replaced by the iteration length in _setup_model, once n_envs is known
+            gradient_steps=gradient_steps,
+            action_noise=action_noise,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            n_steps=n_steps,
+            ent_coef=ent_coef,
+            target_update_interval=target_update_interval,
+            target_entropy=target_entropy,
+            use_sde=use_sde,
+            sde_sample_freq=sde_sample_freq,
+            use_sde_at_warmup=use_sde_at_warmup,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
+        )
+        self._init_corrective(
+            labeler,
+            label_store,
+            replay_buffer_class,
+            buffer_size,
+            steps_per_iteration,
+            segment_length,
+            segment_alignment,
+            queries_per_iteration,
+            query_selection,
+            max_labels,
+            labeled_buffer_size,
+            propagation_recent_iterations,
+            log_diagnostics,
+        )
+        self.use_finetune = use_finetune
+        self.finetune_target_accuracy = finetune_target_accuracy
+        self.finetune_max_epochs = finetune_max_epochs
+        self.finetune_learning_rate = finetune_learning_rate
+        self.label_weight = label_weight
+        self.pseudo_label_weight = pseudo_label_weight
+        self.use_pseudo_labels = use_pseudo_labels
+        self.use_td = use_td
+        self.margin = margin
+        self.label_tolerance = label_tolerance
+        self.correction_share = correction_share
+        self.n_finetune_updates = 0
+        if _init_setup_model:
+            self._setup_model()
+
+    # -------------------------------------------------------------------------------------------------- set-up
+    def _check_hyperparameters(self) -> None:
+        super()._check_hyperparameters()
+        if not 0.0 < self.finetune_target_accuracy <= 1.0:
+            raise ValueError(f"finetune_target_accuracy must lie in (0, 1], got {self.finetune_target_accuracy}")
+        if self.finetune_max_epochs < 1:
+            raise ValueError(f"finetune_max_epochs must be >= 1, got {self.finetune_max_epochs}")
+        if self.margin < 0:
+            raise ValueError(f"margin must be >= 0, got {self.margin}")
+        if self.correction_share is not None and not 0.0 <= self.correction_share <= 1.0:
+            raise ValueError(f"correction_share must be None or lie in [0, 1], got {self.correction_share}")
+        if not (self.use_td or self.label_weight > 0 or (self.use_pseudo_labels and self.pseudo_label_weight > 0)):
+            raise ValueError("The propagation phase has no loss term: enable use_td, label_weight or pseudo-labels")
+
+    def _setup_model(self) -> None:
+        self._setup_corrective_model(lambda: SAC._setup_model(self))
+        # The continuous a^TGT comes from a copy of the actor taken after the finetune phase (SAC has no target actor).
+        self.pseudo_label_actor = self.policy.make_actor()
+        self.pseudo_label_actor.set_training_mode(False)
+        self.pseudo_label_actor.requires_grad_(False)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "pseudo_label_actor"]  # a copy of the actor, made again each iteration
+
+    # --------------------------------------------------------------------------------------------------- train
+    def train(self, gradient_steps: int, batch_size: int = 256) -> None:
+        """One ICoPro iteration after collection: query, finetune, pseudo-label actor sync, propagation."""
+        self.start_iteration()
+        self.query_labels()
+        if self.use_finetune:
+            self.finetune_phase()
+            self.log_label_fit("finetune")
+        self.sync_pseudo_label_actor()
+        self.propagation_phase()
+        self.end_iteration()
+
+    def finetune_phase(self) -> None:
+        """Fit the actor and the critics to the labels alone, until the share of labels fitted reaches the target."""
+        labels = self.labeled_buffer
+        if len(labels) == 0:
+            return
+        # One fresh optimizer each phase, as in the reference, over the actor's and the critics' parameters.
+        parameters = list({id(p): p for p in [*self.actor.parameters(), *self.critic.parameters()]}.values())
+        optimizer = self.policy.optimizer_class(  # type: ignore[call-arg]
+            parameters, lr=self.finetune_learning_rate, **self.policy.optimizer_kwargs
+        )
+        accuracy, epoch = 0.0, 0
+        losses: list[float] = []
+        while epoch < self.finetune_max_epochs and accuracy < self.finetune_target_accuracy:
+            epoch += 1
+            weight_fitted, weight_total, losses = 0.0, 0.0, []
+            for indices in labels.shuffled_batches(self.batch_size):
+                batch = self.label_batch(indices, self.correction_share)
+                actions = self.deterministic_actions(batch.observations)
+                loss = actor_label_loss(actions, batch.label_actions, batch.weights) + self.critic_label_terms(batch)
+                fitted = (action_distance(actions, batch.label_actions) <= self.label_tolerance).float()
+                weight_fitted += float(fitted.sum() if batch.weights is None else (fitted * batch.weights).sum())
+                weight_total += float(len(indices) if batch.weights is None else batch.weights.sum())
+                losses.append(loss.item())
+                self.optimizer_step([optimizer], loss)
+                self.n_finetune_updates += 1
+            accuracy = weight_fitted / weight_total
+        self.logger.record("train/finetune_loss", float(np.mean(losses)))
+        self.logger.record("train/finetune_accuracy", accuracy)
+        self.logger.record("train/finetune_epochs", epoch)
+        self.logger.record("train/finetune_n_updates", self.n_finetune_updates, exclude="tensorboard")
+
+    def sync_pseudo_label_actor(self) -> None:
+        """Copy the actor into the pseudo-label actor (the analogue of ICoPro's copy of Q into its target network)."""
+        polyak_update(self.actor.parameters(), self.pseudo_label_actor.parameters(), 1.0)
+        actor_stats = get_parameters_by_name(self.actor, ["running_"])
+        polyak_update(actor_stats, get_parameters_by_name(self.pseudo_label_actor, ["running_"]), 1.0)
+
+    def propagation_phase(self) -> None:
+        """Gradient steps over the recent transitions: SAC's losses on the proxy reward, label and pseudo-label terms."""
+        optimizers = [self.actor.optimizer, self.critic.optimizer]
+        if self.ent_coef_optimizer is not None:
+            optimizers.append(self.ent_coef_optimizer)
+        self._update_learning_rate(optimizers)
+        logs: dict[str, list[float]] = {}
+        for batch in self.propagation_minibatches():
+            self._n_updates += 1
+            for name, value in self.propagation_step(batch).items():
+                logs.setdefault(name, []).append(value)
+        self.record_means(logs)
+
+    def propagation_step(self, batch: PropagationBatch) -> dict[str, float]:
+        """One minibatch: the entropy coefficient, then the critics, then the actor (SAC's order), then the target.
+
+        :return: each loss term's value, by log name
+        """
+        observations = batch.samples.observations
+        labels = None
+        if self.label_weight > 0 and len(self.labeled_buffer) > 0:
+            labels = self.label_batch(self.labeled_buffer.sample_indices(self.batch_size), self.correction_share)
+        pseudo_labels = self.pseudo_labels(batch) if self.use_pseudo_labels and self.pseudo_label_weight > 0 else None
+        critic_terms: dict[str, th.Tensor] = {}
+        actor_terms: dict[str, th.Tensor] = {}
+        logs: dict[str, float] = {}
+        if self.use_td:
+            if self.use_sde:
+                self.actor.reset_noise()
+            actions_pi, log_prob = self.actor.action_log_prob(observations)
+            log_prob = log_prob.reshape(-1, 1)
+            ent_coef = self.entropy_coefficient_step(log_prob, logs)
+            critic_terms["critic_loss"] = self.sac_critic_loss(batch, ent_coef)
+        if labels is not None:
+            critic_terms["label_margin_loss"] = self.label_weight * self.critic_label_terms(labels)
+        if pseudo_labels is not None:
+            taken = batch.samples.actions
+            critic_terms["pseudo_label_margin_loss"] = self.pseudo_label_weight * critic_margin_loss(
+                self.critic(observations, pseudo_labels),
+                self.critic(observations, taken),
+                self.margin * action_distance(pseudo_labels, taken),
+            )
+        if critic_terms:
+            self.optimizer_step([self.critic.optimizer], th.stack(list(critic_terms.values())).sum())
+        if self.use_td:
+            actor_terms["actor_loss"] = (ent_coef * log_prob - self.min_q(observations, actions_pi)).mean()
+        if labels is not None:
+            actions = self.deterministic_actions(labels.observations)
+            actor_terms["label_action_loss"] = self.label_weight * actor_label_loss(
+                actions, labels.label_actions, labels.weights
+            )
+        if pseudo_labels is not None:
+            actor_terms["pseudo_label_action_loss"] = self.pseudo_label_weight * actor_label_loss(
+                self.deterministic_actions(observations), pseudo_labels
+            )
+        self.optimizer_step([self.actor.optimizer], th.stack(list(actor_terms.values())).sum())
+        if self._n_updates % self.target_update_interval == 0:
+            polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+            polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+        return {**logs, **{name: value.item() for name, value in {**critic_terms, **actor_terms}.items()}}
+
+    # ------------------------------------------------------------------------------------------------- terms
+    def critic_label_terms(self, labels: LabelBatch) -> th.Tensor:
+        """The critics' margin loss on labels: Q(s, a^L) >= Q(s, a_agent) + margin * distance(a^L, a_agent), on
+        corrections only ("all good" labels have no rejected action)."""
+        margins = self.margin * action_distance(labels.label_actions, labels.agent_actions) * labels.rejected
+        return critic_margin_loss(
+            self.critic(labels.observations, labels.label_actions),
+            self.critic(labels.observations, labels.agent_actions),
+            margins,
+            labels.weights,
+        )
+
+    def pseudo_labels(self, batch: PropagationBatch) -> th.Tensor:
+        """The continuous a^TGT: the pseudo-label actor's deterministic action; a labeled transition's stored label
+        replaces it. (N, action_dim), scaled to [-1, 1]."""
+        with th.no_grad():
+            pseudo_labels = self.pseudo_label_actor(batch.samples.observations, deterministic=True)
+        stored = self.labeled_buffer.label_actions_at(batch.positions, batch.env_indices)
+        has_label = np.isfinite(stored).reshape(len(stored), -1).all(axis=1)
+        if not has_label.any():
+            return pseudo_labels
+        stored_scaled = self.scaled_actions(np.nan_to_num(stored)).reshape(pseudo_labels.shape)
+        return th.where(th.as_tensor(has_label, device=self.device).reshape(-1, 1), stored_scaled, pseudo_labels)
+
+    def entropy_coefficient_step(self, log_prob: th.Tensor, logs: dict[str, float]) -> th.Tensor:
+        """SAC's entropy coefficient, and its own gradient step when it is learned (as in ``SAC.train``)."""
+        if self.ent_coef_optimizer is None or self.log_ent_coef is None:
+            logs["ent_coef"] = self.ent_coef_tensor.item()
+            return self.ent_coef_tensor
+        ent_coef = th.exp(self.log_ent_coef.detach())
+        assert isinstance(self.target_entropy, float)
+        ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
+        self.optimizer_step([self.ent_coef_optimizer], ent_coef_loss)
+        logs["ent_coef"], logs["ent_coef_loss"] = ent_coef.item(), ent_coef_loss.item()
+        return ent_coef
+
+    def sac_critic_loss(self, batch: PropagationBatch, ent_coef: th.Tensor) -> th.Tensor:
+        """SAC's soft TD loss on the proxy reward (the n-step return with ``n_steps > 1``)."""
+        samples: ReplayBufferSamples = batch.n_step_samples(self) if self.n_steps > 1 else batch.samples
+        discounts = samples.discounts if samples.discounts is not None else self.gamma
+        with th.no_grad():
+            next_actions, next_log_prob = self.actor.action_log_prob(samples.next_observations)
+            next_q_values = th.cat(self.critic_target(samples.next_observations, next_actions), dim=1)
+            next_q_values = next_q_values.min(dim=1, keepdim=True).values - ent_coef * next_log_prob.reshape(-1, 1)
+            target_q_values = samples.rewards + (1 - samples.dones) * discounts * next_q_values
+        current_q_values = self.critic(samples.observations, samples.actions)
+        return 0.5 * th.stack([F.mse_loss(current_q, target_q_values) for current_q in current_q_values]).sum()
