@@ -37,6 +37,10 @@ class PVPTD3(CorrectiveActorCritic, TD3):
     :param proxy_value_weight: weight of the proxy-value (MSE) term beside the TD term (Peng et al.: 1)
     :param label_tolerance: the distance (a share of the action range) within which an action counts as the
         label's, for the diagnostics
+    :param learning_rate: Adam learning rate of the actor and the critics: Peng et al.'s 1e-4 (TD3's 1e-3 drives
+        the actor into tanh saturation before the labels have shaped the critics)
+    :param action_noise: TD3's exploration noise; give one (e.g. ``NormalActionNoise``): without it the critics
+        only see the actor's own actions
     :param _init_setup_model: build the networks now
     """
 
@@ -50,7 +54,7 @@ class PVPTD3(CorrectiveActorCritic, TD3):
         label_store: LabelSink | None = None,
         proxy_value_weight: float = 1.0,
         label_tolerance: float = 0.05,
-        learning_rate: float | Schedule = 1e-3,
+        learning_rate: float | Schedule = 1e-4,
         buffer_size: int = 100_000,
         learning_starts: int = 0,
         batch_size: int = 256,
