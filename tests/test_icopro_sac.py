@@ -39,6 +39,13 @@ def best_action(x: np.ndarray) -> np.ndarray:
     return np.clip(4 * (0.5 - x), -2.0, 2.0).astype(np.float32)
 
 
+class BestActionLabeler(ScriptedLabeler):
+    """Says which action it would take: the best one."""
+
+    def preferred_actions(self, query: Query) -> np.ndarray:
+        return best_action(query.observations[:, :1])
+
+
 def worst_step_labeler(tolerance: float = 0.2) -> ScriptedLabeler:
     """Corrects the step whose action is farthest from the best one, to the best one; "all good" when none is off
     by more than ``tolerance``."""
@@ -49,7 +56,7 @@ def worst_step_labeler(tolerance: float = 0.2) -> ScriptedLabeler:
         step = int(error.argmax())
         return Correction({step: best[step : step + 1]}) if error[step] > tolerance else Correction({})
 
-    return ScriptedLabeler(answer)
+    return BestActionLabeler(answer)
 
 
 SMALL = dict(
@@ -183,6 +190,8 @@ def test_icopro_sac_runs_every_phase_and_logs_it(recording_logger):
         "labels/corrections",
     ]:
         assert key in writer.keys, key
+    # The agent's actions are far from the best ones at first: the labeler disagrees on most states.
+    assert writer.values("diagnostics/labeler_disagreement")[0] > 0.5
 
 
 def test_labels_only_and_ablations_change_what_is_computed(recording_logger):
@@ -346,3 +355,25 @@ def test_icopro_sac_learns_from_corrections_alone():
     model.learn(2000)
     after = np.abs(model.predict(GRID, deterministic=True)[0] - best_action(GRID)).mean()
     assert after < 0.3 < before
+
+
+@pytest.mark.slow
+def test_pvp_td3_learns_from_corrections_alone():
+    """The PVP baseline learns the same task from its proxy values, given exploration noise."""
+    model = PVPTD3(
+        "MlpPolicy",
+        GoToTarget(),
+        labeler=worst_step_labeler(),
+        steps_per_iteration=200,
+        buffer_size=8000,
+        segment_length=10,
+        queries_per_iteration=5,
+        propagation_recent_iterations=3,
+        batch_size=64,
+        action_noise=NormalActionNoise(np.zeros(1), 0.3 * np.ones(1)),
+        seed=0,
+    )
+    before = np.abs(model.predict(GRID, deterministic=True)[0] - best_action(GRID)).mean()
+    model.learn(4000)
+    after = np.abs(model.predict(GRID, deterministic=True)[0] - best_action(GRID)).mean()
+    assert after < 0.6 < before

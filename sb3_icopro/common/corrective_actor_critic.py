@@ -15,7 +15,7 @@ import torch as th
 from sb3_icopro.common.corrective import CorrectiveAlgorithm
 from sb3_icopro.common.diagnostics import LabelFit, action_label_fit
 from sb3_icopro.common.losses import action_distance
-from sb3_icopro.common.query_selection import in_batches
+from sb3_icopro.common.query_selection import BATCH_SIZE, in_batches
 
 
 @dataclass
@@ -98,24 +98,27 @@ class CorrectiveActorCritic(CorrectiveAlgorithm):
     # ------------------------------------------------------------------------------------------- diagnostics
     def label_fit(self) -> LabelFit | None:
         """How the deterministic policy fits every label held (see
-        :func:`~sb3_icopro.common.diagnostics.action_label_fit`)."""
+        :func:`~sb3_icopro.common.diagnostics.action_label_fit`), in batches of ``BATCH_SIZE`` labels."""
         n = len(self.labeled_buffer)
         if n == 0:
             return None
-        batch = self.label_batch(np.arange(n))
+        parts: list[tuple[th.Tensor, th.Tensor, th.Tensor]] = []
         with th.no_grad():
-            actions = th.as_tensor(in_batches(self.deterministic_actions, batch.observations), device=self.device)
-            q_margins = self.min_q(batch.observations, batch.label_actions) - self.min_q(
-                batch.observations, batch.agent_actions
-            )
+            for start in range(0, n, BATCH_SIZE):
+                batch = self.label_batch(np.arange(start, min(start + BATCH_SIZE, n)))
+                actions = self.deterministic_actions(batch.observations)
+                q_label = self.min_q(batch.observations, batch.label_actions)
+                q_agent = self.min_q(batch.observations, batch.agent_actions)
+                parts.append(
+                    (
+                        action_distance(actions, batch.label_actions),
+                        action_distance(actions, batch.agent_actions),
+                        (q_label - q_agent).reshape(-1),
+                    )
+                )
+        to_label, to_agent, q_margins = (th.cat(values).cpu().numpy() for values in zip(*parts, strict=True))
         is_correction = self.labeled_buffer.is_correction[:n] == 1  # type: ignore[attr-defined]
-        return action_label_fit(
-            action_distance(actions, batch.label_actions).cpu().numpy(),
-            action_distance(actions, batch.agent_actions).cpu().numpy(),
-            is_correction,
-            self.label_tolerance,
-            q_margins.reshape(-1).cpu().numpy(),
-        )
+        return action_label_fit(to_label, to_agent, is_correction, self.label_tolerance, q_margins)
 
     def log_greedy_actions(self) -> None:
         """Record the mean and spread of each coordinate of the deterministic action on the newest iteration's

@@ -52,6 +52,17 @@ class ProxyRewardWrapper(gym.Wrapper):
         return obs, proxy_reward, terminated, truncated, info
 
 
+class ZeroProxyWrapper(ProxyRewardWrapper):
+    """:class:`ProxyRewardWrapper` with :func:`zero_reward`: the env's own reward goes to ``info`` as the true reward,
+    the agent gets 0 (for rl-zoo3's ``env_wrapper``, which passes the env alone).
+
+    :param env: the environment, whose own reward is the true reward
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env, zero_reward)
+
+
 def zero_reward(*_: Any) -> float:
     """An uninformative proxy: always 0."""
     return 0.0

@@ -13,9 +13,16 @@ import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.type_aliases import GymEnv
 
-from sb3_icopro import PVP, RLIF, DQfD, ICoPro
+from sb3_icopro import PVP, PVPTD3, RLIF, DQfD, ICoPro, ICoProSAC
 
-ALGOS: dict[str, type[BaseAlgorithm]] = {"icopro": ICoPro, "pvp": PVP, "rlif": RLIF, "dqfd": DQfD}
+ALGOS: dict[str, type[BaseAlgorithm]] = {
+    "icopro": ICoPro,
+    "pvp": PVP,
+    "rlif": RLIF,
+    "dqfd": DQfD,
+    "icopro_sac": ICoProSAC,
+    "pvp_td3": PVPTD3,
+}
 """``--algo`` name -> class; each has ``zoo_configs/<name>.yml``. New algorithms add themselves here."""
 
 ACTING_OBJECTS: dict[str, Any] = {

@@ -1,0 +1,21 @@
+# PVPTD3 (sb3_icopro.PVPTD3: PVP on SB3's TD3, for Box actions) on the settings of icopro_sac.yml, in rl-zoo3's format:
+#   python -m sb3_icopro.train --algo pvp_td3 --env <id> -conf zoo_configs/pvp_td3.yml
+# PVP ignores the env reward: TD3 with reward 0 plus proxy values +1 / -1 on labels; no finetune phase. Unset values
+# are PVPTD3's defaults: TD3's, with Peng et al.'s learning rate 1e-4. TD3 explores only through its action noise.
+
+# Pendulum whose proxy reward is always 0, so only the labels can teach it (the true reward is reported in info).
+# Not a paper setting. No labeler is packaged for it: pass one with -params labeler:{...}.
+Pendulum-v1:
+  env_wrapper:
+    - sb3_icopro.envs.proxy.ZeroProxyWrapper
+  n_timesteps: 20000
+  policy: MlpPolicy
+  noise_type: normal
+  noise_std: 0.3
+  steps_per_iteration: 1000
+  segment_length: 10
+  queries_per_iteration: 10
+  propagation_recent_iterations: 10
+  batch_size: 256
+  buffer_size: 20000
+  labeled_buffer_size: 2000
