@@ -18,14 +18,15 @@ ALGOS = [ICoPro, PVP, RLIF, DQfD]
 
 
 def alternating_labeler():
-    """Corrects step 0 to the action the agent did not take on even calls, says "all good" on odd ones."""
+    """Corrects step 0 to the agent's action plus one (the other action on CartPole) on even calls, says "all good"
+    on odd ones. (``1 - action`` was outside FakeImageEnv's six actions, whose random observations are unseeded.)"""
     from sb3_icopro.labelers import Correction
 
     calls = []
 
     def answer(query):
         calls.append(query)
-        return Correction({0: 1 - int(query.actions[0])}) if len(calls) % 2 else Correction({})
+        return Correction({0: (int(query.actions[0]) + 1) % query.n_actions}) if len(calls) % 2 else Correction({})
 
     return ScriptedLabeler(answer)
 
