@@ -3,6 +3,9 @@
 import numpy as np
 import pytest
 import torch as th
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 
 from sb3_icopro.common.diagnostics import action_label_fit, disagreement_share
 from sb3_icopro.common.losses import action_distance, actor_label_loss, critic_margin_loss, proxy_value_loss
@@ -73,3 +76,19 @@ def test_disagreement_share_with_a_tolerance():
     own = [np.array([[0.05], [0.0]]), None]
     assert disagreement_share(agent, own, differ=far) == 0.5
     assert disagreement_share([np.array([0, 1])], [np.array([0, 0])]) == 0.5  # discrete: exact equality
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    q=arrays(np.float32, st.tuples(st.integers(2, 2), st.integers(1, 8)), elements=st.floats(-50, 50, width=32)),
+    margin=st.floats(0.0, 5.0),
+)
+def test_critic_margin_loss_nonnegative_and_zero_iff_the_label_wins(q, margin):
+    q_label, q_rejected = th.as_tensor(q[0]), th.as_tensor(q[1])
+    loss = critic_margin_loss([q_label], [q_rejected], th.full_like(q_label, margin)).item()
+    gap = q[0] - q[1]
+    assert loss >= 0
+    if np.all(gap >= margin + 1e-3):
+        assert loss == 0
+    if np.any(gap < margin - 1e-3):
+        assert loss > 0

@@ -283,6 +283,20 @@ def test_icopro_sac_rejects_what_it_cannot_do(kwargs, message):
         small_sac(**kwargs)
 
 
+def test_an_invalid_box_correction_stores_nothing():
+    stored = []
+
+    class Store:
+        def record(self, queries, corrections, labeler_name):
+            stored.append(corrections)
+
+    labeler = ScriptedLabeler(lambda query: Correction({0: np.array([3.0], np.float32)}))  # outside [-2, 2]
+    model = small_sac(labeler=labeler, label_store=Store())
+    with pytest.raises(InvalidCorrectionError, match="outside the action space's bounds"):
+        model.learn(200)
+    assert len(model.labeled_buffer) == 0 and stored == []
+
+
 def test_continuous_algorithms_need_a_box_action_space():
     with pytest.raises(AssertionError, match="only supports"):  # SB3's own check
         ICoProSAC("MlpPolicy", gym.make("CartPole-v1"), finetune_max_epochs=1, **SMALL)
@@ -327,7 +341,7 @@ def test_pvp_td3_save_load_keeps_every_label(tmp_path):
     model = small_td3()
     model.learn(200)
     model.save(tmp_path / "pvp.zip")
-    loaded = PVPTD3.load(tmp_path / "pvp.zip", env=GoToTarget())
+    loaded = PVPTD3.load(tmp_path / "pvp.zip")  # without an env, as to look at the labels
     n = len(model.labeled_buffer)
     assert len(loaded.labeled_buffer) == n > 0
     assert np.array_equal(loaded.labeled_buffer.actions[:n], model.labeled_buffer.actions[:n])
