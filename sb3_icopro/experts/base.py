@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -16,11 +16,18 @@ class ScriptedExpert(ABC):
     expert that scores every action (as a planner does) may also implement :meth:`action_values`, which lets
     :class:`OracleLabeler` correct the states where the agent's action costs the most, as it does with a DQN's
     Q-values.
+
+    For a ``Box`` action space, :meth:`act` returns an action vector, ``action_dtype`` is a float type, and the
+    expert has an ``action_tolerance``: per action dimension, the difference under which an agent's action counts
+    as the expert's own (what :class:`OracleLabeler` leaves uncorrected).
     """
 
+    action_dtype: ClassVar[type[np.generic]] = np.int64
+    """The dtype of :meth:`predict`'s actions: ``np.int64`` for a discrete action space."""
+
     @abstractmethod
-    def act(self, observation: np.ndarray, info: Mapping[str, Any]) -> int:
-        """The expert's action in one state."""
+    def act(self, observation: np.ndarray, info: Mapping[str, Any]) -> int | np.ndarray:
+        """The expert's action in one state: an action index, or an action vector for a Box action space."""
 
     def action_values(self, observation: np.ndarray, info: Mapping[str, Any]) -> np.ndarray | None:
         """The expert's value of each action in one state, or ``None`` when it has none (the default).
@@ -32,7 +39,7 @@ class ScriptedExpert(ABC):
         """
         return None
 
-    def act_with_values(self, observation: np.ndarray, info: Mapping[str, Any]) -> tuple[int, np.ndarray | None]:
+    def act_with_values(self, observation: np.ndarray, info: Mapping[str, Any]) -> tuple[int | np.ndarray, np.ndarray | None]:
         """:meth:`act` and :meth:`action_values` of one state; experts that compute both at once override it."""
         return self.act(observation, info), self.action_values(observation, info)
 
@@ -47,7 +54,7 @@ class ScriptedExpert(ABC):
         """Batched :meth:`act`, with SB3's ``predict`` signature (``infos``, when given, one per row)."""
         rows, single = self.split_rows(np.asarray(observation))
         infos = infos if infos is not None else [{}] * len(rows)
-        actions = np.array([self.act(row, info) for row, info in zip(rows, infos, strict=True)], dtype=np.int64)
+        actions = np.array([self.act(row, info) for row, info in zip(rows, infos, strict=True)], dtype=self.action_dtype)
         return (actions[0] if single else actions), None
 
     def predict_values(self, observations: np.ndarray, infos: Sequence[Mapping[str, Any]] | None = None) -> np.ndarray | None:
@@ -79,7 +86,7 @@ class ScriptedExpert(ABC):
         rows, _ = self.split_rows(np.asarray(observations))
         infos = infos if infos is not None else [{}] * len(rows)
         decisions = [self.act_with_values(row, info) for row, info in zip(rows, infos, strict=True)]
-        actions = np.array([action for action, _ in decisions], dtype=np.int64)
+        actions = np.array([action for action, _ in decisions], dtype=self.action_dtype)
         values = [row_values for _, row_values in decisions]
         if not values or any(row_values is None for row_values in values):
             return actions, None

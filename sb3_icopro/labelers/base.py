@@ -6,11 +6,12 @@ Simulated labelers, recorded labels and people all implement :class:`Labeler`, s
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
+from gymnasium import spaces
 
 Observation = np.ndarray | dict[str, np.ndarray]
 
@@ -29,7 +30,7 @@ class Query:
     :param observations: ``(T, *obs_shape)`` the states as the environment gave them (a dict of such arrays for Dict
         spaces): after ``VecFrameStack`` and ``VecTransposeImage``, before ``VecNormalize`` (raw, as SB3's replay
         buffer stores them; the policy sees them normalised)
-    :param actions: (T,) the actions the agent took
+    :param actions: (T,) the actions the agent took; ``(T, *action_shape)`` action vectors for a Box action space
     :param rewards: (T,) the proxy rewards it received
     :param infos: T info dicts from the environment, one per step
     :param iteration: the ICoPro iteration that produced the segment (1-based)
@@ -84,16 +85,21 @@ class Query:
         return (self.iteration, self.segment_index)
 
 
-@dataclass(frozen=True)
+Action = int | np.ndarray
+"""A corrective action: an index of a Discrete space, or an action vector of a Box space."""
+
+
+@dataclass(frozen=True, eq=False)
 class Correction:
     """A labeler's answer to one query.
 
-    :param actions: step index within the segment -> corrective action. Empty means "all good": every state of the
-        segment is then labeled with the agent's own action.
+    :param actions: step index within the segment -> corrective action: an integer for a Discrete action space,
+        an array of the space's shape for a Box one. Empty means "all good": every state of the segment is then
+        labeled with the agent's own action.
     :param skipped: the labeler gave no answer (budget spent, query not looked at): the query adds no label
     """
 
-    actions: Mapping[int, int] = field(default_factory=dict)
+    actions: Mapping[int, Action] = field(default_factory=dict)
     skipped: bool = False
 
     def __post_init__(self) -> None:
@@ -103,6 +109,19 @@ class Correction:
     @property
     def all_good(self) -> bool:
         return not self.skipped and len(self.actions) == 0
+
+    def __eq__(self, other: object) -> bool:
+        """The same answer: same steps, equal actions (action vectors compared element by element)."""
+        if not isinstance(other, Correction):
+            return NotImplemented
+        if self.skipped != other.skipped or set(self.actions) != set(other.actions):
+            return False
+        return all(np.array_equal(self.actions[step], other.actions[step]) for step in self.actions)
+
+
+def is_continuous(query: Query) -> bool:
+    """Whether the query's actions are vectors (a Box action space): ``actions`` of shape ``(T, *action_shape)``."""
+    return np.ndim(query.actions) > 1
 
 
 class InvalidCorrectionError(ValueError):
@@ -155,14 +174,26 @@ class LabelSink(Protocol):
         """Durably store the validated answers to ``queries``; return only once they are safe."""
 
 
-def validate_corrections(queries: Sequence[Query], corrections: Sequence[Correction], n_actions: int) -> None:
+def validate_corrections(
+    queries: Sequence[Query],
+    corrections: Sequence[Correction],
+    action_space: spaces.Space | int | None = None,
+    n_actions: int | None = None,
+) -> None:
     """Check a labeler's answers against the contract before anything is stored.
 
     :param queries: the queries that were asked
     :param corrections: the labeler's answers
-    :param n_actions: size of the discrete action space
-    :raises InvalidCorrectionError: naming the query and step at fault
+    :param action_space: the env's action space: ``Discrete`` (or its size, an int), where an action is an integer
+        in ``0..n-1``; or ``Box``, where an action is an array of the space's shape, finite and within its bounds
+    :param n_actions: the size of a discrete action space, instead of ``action_space`` (as earlier versions took it)
+    :raises InvalidCorrectionError: naming the query and step at fault (and, for a vector, the element)
+    :raises TypeError: for another kind of action space, or when neither or both of ``action_space`` and
+        ``n_actions`` are given
     """
+    if (action_space is None) == (n_actions is None):
+        raise TypeError("validate_corrections takes the action space (or n_actions for a discrete one), exactly one")
+    check = _action_check(action_space if action_space is not None else n_actions)  # type: ignore[arg-type]
     if not isinstance(corrections, Sequence) or len(corrections) != len(queries):
         got = len(corrections) if isinstance(corrections, Sequence) else type(corrections).__name__
         raise InvalidCorrectionError(f"The labeler must return one Correction per query: {len(queries)} asked, got {got}")
@@ -175,9 +206,53 @@ def validate_corrections(queries: Sequence[Query], corrections: Sequence[Correct
                 raise InvalidCorrectionError(f"{where}: step index {step!r} is not an integer")
             if not 0 <= step < len(query):
                 raise InvalidCorrectionError(f"{where}: step {step} is outside the segment (length {len(query)})")
-            if isinstance(action, bool) or not isinstance(action, int | np.integer):
-                raise InvalidCorrectionError(f"{where}, step {step}: action {action!r} is not an integer")
-            if not 0 <= action < n_actions:
-                raise InvalidCorrectionError(
-                    f"{where}, step {step}: action {action} is outside the action space (0..{n_actions - 1})"
-                )
+            problem = check(action)
+            if problem is not None:
+                raise InvalidCorrectionError(f"{where}, step {step}: {problem}")
+
+
+ActionCheck = Callable[[Any], "str | None"]
+
+
+def _action_check(action_space: spaces.Space | int) -> ActionCheck:
+    """A function of one action that says what is wrong with it for ``action_space`` (``None`` when nothing)."""
+    if isinstance(action_space, spaces.Discrete):
+        return _discrete_check(int(action_space.n), int(action_space.start))
+    if isinstance(action_space, spaces.Box):
+        return _box_check(action_space)
+    if isinstance(action_space, int | np.integer) and not isinstance(action_space, bool):
+        return _discrete_check(int(action_space), 0)
+    raise TypeError(f"Corrections are defined for Discrete and Box action spaces, not {action_space!r}")
+
+
+def _discrete_check(n_actions: int, start: int) -> ActionCheck:
+    def check(action: Any) -> str | None:
+        if isinstance(action, bool) or not isinstance(action, int | np.integer):
+            return f"action {action!r} is not an integer"
+        if not start <= action < start + n_actions:
+            return f"action {action} is outside the action space ({start}..{start + n_actions - 1})"
+        return None
+
+    return check
+
+
+def _box_check(space: spaces.Box) -> ActionCheck:
+    low, high = space.low.astype(np.float64), space.high.astype(np.float64)
+
+    def check(action: Any) -> str | None:
+        array = np.asarray(action)
+        if array.dtype.kind not in "fiu":
+            return f"action {action!r} is not an array of numbers (the action space is {space})"
+        if array.shape != space.shape:
+            return f"action of shape {array.shape}, the action space's is {space.shape}"
+        values = array.astype(np.float64)
+        for index in np.ndindex(space.shape):
+            value = values[index]
+            element = f"element {index[0] if len(index) == 1 else index}"
+            if not np.isfinite(value):
+                return f"action {element} is {value}, not a finite number"
+            if not low[index] <= value <= high[index]:
+                return f"action {element} = {value:g} is outside the action space's bounds [{low[index]:g}, {high[index]:g}]"
+        return None
+
+    return check

@@ -11,8 +11,9 @@ import logging
 from collections.abc import Sequence
 
 import numpy as np
+from gymnasium import spaces
 
-from sb3_icopro.labelers.base import Correction, InvalidCorrectionError, Labeler, Query
+from sb3_icopro.labelers.base import Action, Correction, InvalidCorrectionError, Labeler, Query
 
 logger = logging.getLogger(__name__)
 
@@ -64,26 +65,37 @@ class NoisyLabeler(LabelerWrapper):
     ``random_action_prob`` (the paper's ``cf_random``).
 
     The random action is drawn from all ``n_actions`` actions, so it may by chance be the original one, or the
-    agent's own. "All good" and skipped answers are passed through unchanged. :meth:`preferred_actions` are
-    ``base``'s, without noise: what the underlying labeler thinks, not what this one answers.
+    agent's own; for a ``Box`` action space (``action_space``), uniformly from the box. "All good" and skipped
+    answers are passed through unchanged. :meth:`preferred_actions` are ``base``'s, without noise: what the
+    underlying labeler thinks, not what this one answers.
 
     :param base: the labeler whose answers are perturbed
     :param random_action_prob: probability that a corrective action is replaced, in [0, 1]
     :param n_actions: size of the action space; ``None`` takes it from each query (``n_actions``, else the
         number of ``action_names``)
     :param seed: seed of the noise
+    :param action_space: a bounded ``Box`` action space, for corrective action vectors (then ``n_actions`` is
+        not used)
     """
 
     def __init__(
-        self, base: Labeler, random_action_prob: float, n_actions: int | None = None, seed: int | None = None
+        self,
+        base: Labeler,
+        random_action_prob: float,
+        n_actions: int | None = None,
+        seed: int | None = None,
+        action_space: spaces.Box | None = None,
     ) -> None:
         super().__init__(base)
         if not 0.0 <= random_action_prob <= 1.0:
             raise ValueError(f"random_action_prob must lie in [0, 1], got {random_action_prob}")
         if n_actions is not None and n_actions < 1:
             raise ValueError(f"n_actions must be >= 1, got {n_actions}")
+        if action_space is not None and not (isinstance(action_space, spaces.Box) and action_space.is_bounded()):
+            raise ValueError(f"action_space must be a bounded Box to draw random actions from, got {action_space}")
         self.random_action_prob = random_action_prob
         self.n_actions = n_actions
+        self.action_space = action_space
         self.rng = np.random.default_rng(seed)
         self.n_replaced = 0
 
@@ -103,14 +115,19 @@ class NoisyLabeler(LabelerWrapper):
     def _perturb(self, query: Query, correction: Correction) -> Correction:
         if correction.skipped or correction.all_good:
             return correction
-        n_actions = self._n_actions(query)
         actions = {}
         for step, action in correction.actions.items():
             if self.rng.random() < self.random_action_prob:
-                action = int(self.rng.integers(n_actions))
+                action = self._random_action(query)
                 self.n_replaced += 1
             actions[step] = action
         return Correction(actions)
+
+    def _random_action(self, query: Query) -> Action:
+        box = self.action_space
+        if box is None:
+            return int(self.rng.integers(self._n_actions(query)))
+        return self.rng.uniform(box.low.astype(np.float64), box.high.astype(np.float64)).astype(box.dtype)
 
 
 class BudgetedLabeler(LabelerWrapper):

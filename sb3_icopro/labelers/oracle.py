@@ -13,7 +13,7 @@ import torch as th
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_icopro.experts.base import ScriptedExpert
-from sb3_icopro.labelers.base import Correction, Labeler, Query
+from sb3_icopro.labelers.base import Correction, Labeler, Query, is_continuous
 
 
 class Predictor(Protocol):
@@ -106,10 +106,19 @@ class OracleLabeler(Labeler):
       that scores no actions) falls back to the earliest disagreements;
     - ``"earliest"``: the earliest ones, whatever the values.
 
+    With a ``Box`` action space (queries whose ``actions`` are ``(T, *action_shape)`` vectors) the oracle disagrees
+    where the agent's action is farther than ``tolerance`` from its own in some dimension; the size of a disagreement
+    is the largest ``|a_oracle - a_agent| / tolerance`` over the dimensions, and ``"q_diff"`` corrects the largest
+    first. A segment where every action is within tolerance is "all good". The corrective action is the oracle's
+    action vector.
+
     :param model: the oracle: an SB3 model, or any object with ``predict(obs, deterministic=True)``
     :param corrections_per_segment: how many states of a segment to correct at most (reference: 1);
         ``None`` corrects every state that needs it
     :param correct_by: which disagreements to correct first: ``"q_diff"`` or ``"earliest"`` (see above)
+    :param tolerance: for action vectors, the difference (per dimension, or one for all) under which the agent's
+        action counts as the oracle's own; ``None`` takes the model's ``action_tolerance`` (the continuous scripted
+        experts have one). Not used with discrete actions
     :param vec_normalize: the oracle's own ``VecNormalize``, for an oracle trained on normalised observations (e.g.
         rl-zoo3's ``vecnormalize.pkl``, read with ``VecNormalize.load``): queries carry raw observations, which its
         statistics then normalise before the oracle is asked. ``None``: the oracle reads raw observations
@@ -123,6 +132,7 @@ class OracleLabeler(Labeler):
         corrections_per_segment: int | None = 1,
         correct_by: str = "q_diff",
         vec_normalize: VecNormalize | None = None,
+        tolerance: float | Sequence[float] | None = None,
     ) -> None:
         if corrections_per_segment is not None and corrections_per_segment < 1:
             raise ValueError(f"corrections_per_segment must be >= 1 or None, got {corrections_per_segment}")
@@ -135,6 +145,9 @@ class OracleLabeler(Labeler):
         self.corrections_per_segment = corrections_per_segment
         self.correct_by = correct_by
         self.vec_normalize = vec_normalize
+        if tolerance is not None and not np.all(np.asarray(tolerance, dtype=np.float64) > 0):
+            raise ValueError(f"tolerance must be > 0 in every action dimension, got {tolerance}")
+        self.tolerance = tolerance
         # The opinions formed by the last call of label() (and by preferred_actions() since), so that
         # preferred_actions() on the same queries costs nothing: query_key -> (query, opinion).
         self._opinions: dict[tuple[int, int, int], tuple[Query, _Opinion]] = {}
@@ -148,6 +161,7 @@ class OracleLabeler(Labeler):
         custom_objects: dict[str, Any] | None = None,
         correct_by: str = "q_diff",
         vec_normalize: VecNormalize | None = None,
+        tolerance: float | Sequence[float] | None = None,
     ) -> OracleLabeler:
         """An oracle from a model saved by SB3 or sb3-contrib (``model.save(path)``), loaded on the CPU.
 
@@ -164,13 +178,20 @@ class OracleLabeler(Labeler):
             version)
         :param correct_by: see :class:`OracleLabeler`
         :param vec_normalize: see :class:`OracleLabeler`
+        :param tolerance: see :class:`OracleLabeler`
         """
         path = pathlib.Path(path)
         if not path.exists() and not path.with_suffix(".zip").exists():
             raise FileNotFoundError(f"No model checkpoint at {path}")
         algo_class = algorithm_class(algo) if isinstance(algo, str) else algo
         model = algo_class.load(path, device="cpu", custom_objects=custom_objects)
-        return cls(model, corrections_per_segment=corrections_per_segment, correct_by=correct_by, vec_normalize=vec_normalize)
+        return cls(
+            model,
+            corrections_per_segment=corrections_per_segment,
+            correct_by=correct_by,
+            vec_normalize=vec_normalize,
+            tolerance=tolerance,
+        )
 
     def label(self, queries: Sequence[Query]) -> list[Correction]:
         opinions = [self._opinion(query) for query in queries]
@@ -185,6 +206,9 @@ class OracleLabeler(Labeler):
         not asked again about a query of the last :meth:`label` call.
         """
         opinion = self._opinion(query)
+        if is_continuous(query):
+            gaps = self._gaps(query, opinion)
+            return np.where((gaps > 1.0).reshape(-1, *[1] * (query.actions.ndim - 1)), opinion.actions, query.actions)
         if opinion.values is None:
             return opinion.actions
         steps = np.arange(len(query))
@@ -203,7 +227,7 @@ class OracleLabeler(Labeler):
         return opinion
 
     def _ask_oracle(self, query: Query) -> _Opinion:
-        wants_values = self.correct_by == "q_diff"
+        wants_values = self.correct_by == "q_diff" and not is_continuous(query)
         observations = query.observations
         if self.vec_normalize is not None:
             observations = self.vec_normalize.normalize_obs(observations)  # type: ignore[arg-type]
@@ -217,10 +241,30 @@ class OracleLabeler(Labeler):
         else:
             actions, _ = self.model.predict(observations, deterministic=True)
             values = q_values_of(self.model, observations) if wants_values else None
-        return _Opinion(np.asarray(actions).reshape(-1), values)
+        shape = np.shape(query.actions) if is_continuous(query) else (-1,)
+        return _Opinion(np.asarray(actions).reshape(shape), values)
+
+    def _gaps(self, query: Query, opinion: _Opinion) -> np.ndarray:
+        """(T,) how far the agent's action vectors are from the oracle's, in tolerances (> 1: a disagreement)."""
+        tolerance = self.tolerance if self.tolerance is not None else getattr(self.model, "action_tolerance", None)
+        if tolerance is None:
+            raise ValueError(
+                f"OracleLabeler needs a tolerance for continuous actions: pass tolerance=..., {type(self.model).__name__} "
+                "has no action_tolerance"
+            )
+        difference = np.abs(opinion.actions.astype(np.float64) - np.asarray(query.actions, dtype=np.float64))
+        gaps = difference / np.broadcast_to(np.asarray(tolerance, dtype=np.float64), difference.shape[1:])
+        return gaps.reshape(len(query), -1).max(axis=1)
 
     def _correct(self, query: Query, opinion: _Opinion) -> Correction:
         oracle_actions = opinion.actions
+        if is_continuous(query):
+            gaps = self._gaps(query, opinion)
+            wrong = np.flatnonzero(gaps > 1.0)
+            if self.correct_by == "q_diff":
+                wrong = wrong[np.argsort(-gaps[wrong], kind="stable")]
+            chosen = wrong[: self.corrections_per_segment]
+            return Correction({int(step): oracle_actions[step].copy() for step in sorted(chosen)})
         wrong = np.flatnonzero(oracle_actions != query.actions)
         if self.correct_by == "q_diff" and opinion.values is not None:
             steps = np.arange(len(query))
