@@ -193,11 +193,111 @@ def test_a_store_written_before_query_selection_is_migrated_and_reads_back_the_s
         query = dataclasses.replace(make_query(2, 0), selection_name="uncertainty", selection_score=-0.25)
         store.record([query], [Correction({1: 0})], labeler_name="scripted")
     version, columns = schema(path)
-    assert version == SCHEMA_VERSION == 2 and columns[-2:] == ["selection_name", "selection_score"]
+    assert version == SCHEMA_VERSION == 3 and columns[-3:] == ["selection_name", "selection_score", "action_shape"]
     with LabelStore(path) as store:  # opened again: nothing to migrate, old and new answers read back
         assert [answer.selection_name for answer in store.answers()] == [None, None, None, "uncertainty"]
         assert store.answer("v1-run", 2, 0).selection_score == -0.25
         assert len(store) == 7
+
+
+def test_a_store_of_schema_version_2_is_migrated_and_reads_back_the_same(tmp_path):
+    """tests/data/label_store_v2.sqlite was written at 83f7e5e (schema version 2, no action_shape column)."""
+    path = tmp_path / "v2.sqlite"
+    shutil.copyfile(DATA / "label_store_v2.sqlite", path)
+    with LabelStore(path, run_id="v2-run") as store:
+        answers = list(store.answers("v2-run"))
+        assert [answer.correction for answer in answers] == STORE_ANSWERS
+        selections = [(a.selection_name, a.selection_score) for a in answers]
+        assert selections == [("uncertainty", 0.5), ("uniform", None), (None, None)]
+        for query, answer in zip(store_queries(), answers, strict=True):
+            np.testing.assert_array_equal(answer.agent_actions, query.actions)
+            assert answer.agent_actions.dtype == np.int64
+        labels = list(store.labels())
+        assert [label.action for label in labels] == [1, *store_queries()[1].actions.tolist()]
+        # The migrated store takes action vectors too.
+        store.record([vector_query(2, 0)], [Correction({1: np.array([0.5, -1.0])})], labeler_name="scripted")
+    connection = sqlite3.connect(path)
+    assert connection.execute("SELECT version FROM schema").fetchone()[0] == SCHEMA_VERSION == 3
+    view = [row[1] for row in connection.execute("PRAGMA table_info(label_rows)")]
+    connection.close()
+    assert view[-1] == "action_shape"
+    with LabelStore(path) as store:
+        assert len(store) == 7 and store.n_answers() == 4
+        np.testing.assert_array_equal(store.answer("v2-run", 2, 0).correction.actions[1], [0.5, -1.0])
+
+
+def vector_query(iteration: int, segment: int, length: int = 5) -> Query:
+    """A query of a Box action space: (T, 2) float32 action vectors."""
+    rng = np.random.default_rng(100 * iteration + segment)
+    return Query(
+        observations=rng.normal(size=(length, 3)).astype(np.float32),
+        actions=rng.uniform(-1, 1, (length, 2)).astype(np.float32),
+        rewards=np.zeros(length),
+        infos=[{}] * length,
+        iteration=iteration,
+        segment_index=segment,
+        buffer_positions=np.arange(length),
+    )
+
+
+VECTOR_ANSWERS = [
+    Correction({3: np.array([1.9, -0.25], dtype=np.float32)}),
+    Correction(),
+    Correction(skipped=True),
+    Correction({0: np.array([0.1, 1.0]), 4: np.array([-2.0, 1 / 3])}),  # float64, not representable in float32
+]
+
+
+def test_action_vectors_round_trip_exactly_without_pickle(tmp_path):
+    path = tmp_path / "labels.sqlite"
+    batch = [vector_query(1, segment) for segment in range(len(VECTOR_ANSWERS))]
+    with LabelStore(path, run_id="r") as store:
+        store.record(batch, VECTOR_ANSWERS, labeler_name="scripted")
+        store.record(batch, VECTOR_ANSWERS, labeler_name="scripted")  # the same answers again: stored once
+        changed = Correction({3: np.array([1.9, -0.5], dtype=np.float32)})
+        with pytest.raises(LabelStoreConflictError):
+            store.record([batch[0]], [changed], labeler_name="scripted")
+    with LabelStore(path) as store:
+        answers = list(store.answers())
+        assert [answer.correction for answer in answers] == VECTOR_ANSWERS
+        for query, answer, given in zip(batch, answers, VECTOR_ANSWERS, strict=True):
+            np.testing.assert_array_equal(answer.agent_actions, query.actions)
+            assert answer.agent_actions.shape == (5, 2) and answer.agent_actions.dtype == np.float64
+            for step, action in given.actions.items():  # every bit kept, float32 and float64 alike
+                assert answer.correction.actions[step].tobytes() == np.asarray(action, dtype=np.float64).tobytes()
+        labels = list(store.labels())
+        assert len(store) == len(labels) == 1 + 5 + 0 + 2
+        expected = [(0, 3), *[(1, step) for step in range(5)], (3, 0), (3, 4)]
+        assert [(label.segment_index, label.step) for label in labels] == expected
+        for label in labels:
+            query, given = batch[label.segment_index], VECTOR_ANSWERS[label.segment_index]
+            np.testing.assert_array_equal(label.agent_action, query.actions[label.step])
+            np.testing.assert_array_equal(label.action, given.actions.get(label.step, query.actions[label.step]))
+            np.testing.assert_array_equal(label.observation, query.observations[label.step])
+            assert label.all_good == given.all_good and np.shape(label.action) == (2,)
+    rows = sqlite3.connect(path).execute("SELECT DISTINCT action_shape FROM label_rows").fetchall()
+    assert rows == [("[2]",)]
+
+
+def test_damaged_action_vectors_are_reported_and_salvage_keeps_the_intact_ones(tmp_path):
+    path = tmp_path / "labels.sqlite"
+    batch = [vector_query(1, segment) for segment in range(len(VECTOR_ANSWERS))]
+    with LabelStore(path, run_id="r") as store:
+        store.record(batch, VECTOR_ANSWERS, labeler_name="scripted")
+        store.record([make_query(2, 0)], [Correction({1: 0})], labeler_name="scripted")  # a discrete one beside them
+    connection = sqlite3.connect(path)
+    connection.execute("UPDATE answers SET action_shape = '[1, 2]' WHERE segment_index = 3 AND iteration = 1")
+    connection.commit()
+    connection.close()
+    with LabelStore(path) as store, pytest.raises(LabelStoreCorruptError, match=r"answer 4 .* fails its checksum"):
+        list(store.answers())
+    report = LabelStore.salvage(path, tmp_path / "salvaged.sqlite")
+    assert (report.answers, report.dropped, report.lost_queries) == (4, 1, (("r", 1, 3),))
+    with LabelStore(tmp_path / "salvaged.sqlite") as salvaged:
+        answers = list(salvaged.answers())
+        assert [answer.correction for answer in answers] == [*VECTOR_ANSWERS[:3], Correction({1: 0})]
+        np.testing.assert_array_equal(answers[0].agent_actions, batch[0].actions)
+        assert len(salvaged) == 1 + 5 + 1
 
 
 def test_selection_is_stored_with_each_answer_and_survives_salvage(tmp_path):

@@ -37,11 +37,14 @@ from sb3_icopro.labelers.store import (
 logger = logging.getLogger(__name__)
 
 # Column types of a row as stored (INTEGER PRIMARY KEY columns are NULL: the rowid holds them); a tuple of types
-# for a nullable column. An answer written before its store was migrated to schema version 2 lacks the last two.
+# for a nullable column. An answer written before its store was migrated to schema version 2 lacks the last two
+# columns of version 2, one written before version 3 lacks ``action_shape``; the labels of an answer of action
+# vectors hold their actions as bytes.
 _ANSWER_V1 = (type(None), str, int, int, int, bytes, str, str, str, float, int)
+_ANSWER_V2 = (*_ANSWER_V1, (str, type(None)), (float, type(None)))
 _SHAPES: dict[str, tuple[tuple[type | tuple[type, ...], ...], ...]] = {
-    "answers": (_ANSWER_V1, (*_ANSWER_V1, (str, type(None)), (float, type(None)))),
-    "labels": ((type(None), int, int, int, int, int, int),),
+    "answers": (_ANSWER_V1, _ANSWER_V2, (*_ANSWER_V2, (str, type(None)))),
+    "labels": ((type(None), int, int, int, int, int, int), (type(None), int, int, bytes, bytes, int, int)),
     "observations": ((int, str, str, str, bytes, int),),
 }
 
@@ -236,10 +239,11 @@ def _rebuild(
     :raises _Damaged: naming what is missing or fails its checksum
     """
     columns, checksum, selection = values[1:10], values[10], (*values[11:13], None, None)[:2]
-    if answer_checksum(columns, *selection) != checksum:
+    action_shape = values[13] if len(values) > 13 else None
+    if answer_checksum(columns, *selection, action_shape) != checksum:
         raise _Damaged("its row fails its checksum")
     try:
-        answer = decode_answer(columns, *selection)
+        answer = decode_answer(columns, *selection, action_shape)
     except ValueError as error:
         raise _Damaged(f"its row does not decode ({error})") from error
     correction = answer.correction

@@ -5,20 +5,26 @@ One SQLite file holds the answers of any number of runs. :class:`LabelStore` imp
 each batch of answers (one transaction, ``synchronous=FULL``: :meth:`LabelStore.record` returns only once the
 batch is on disk) after validation and before the labels enter the labeled buffer.
 
-No pickle: observations are stored as raw bytes with their dtype, shape and a CRC32; actions as integers.
+No pickle: observations are stored as raw bytes with their dtype, shape and a CRC32; discrete actions as integers,
+action vectors (Box action spaces) as raw little-endian float64 bytes (corrective ones also as JSON numbers).
 A file that is truncated, damaged or not a label store is reported with :class:`LabelStoreCorruptError`, naming
 the file, and is never modified; :meth:`LabelStore.salvage` copies what is intact into a new file.
 
-Tables (schema version 2): ``schema`` (the version), ``answers`` (one row per answered query: run, iteration,
+Tables (schema version 3): ``schema`` (the version), ``answers`` (one row per answered query: run, iteration,
 segment, the agent's actions over the segment, the corrections, "skipped"/"all_good"/"corrected", labeler name,
-time, and why the segment was queried: the selector's name and score, NULL where unknown), ``labels`` (one row
+time, why the segment was queried: the selector's name and score, NULL where unknown, and ``action_shape``: NULL
+for discrete actions, the JSON shape of an action vector for a Box action space), ``labels`` (one row
 per label the answer adds: step, agent action, label action, all-good flag), ``observations`` (the labeled state,
 per Dict key), ``pending_writes`` (a write that has begun and not yet committed: what is left there by a killed
 writer is reported as an interrupted write), and a view ``label_rows`` joining a label with its answer.
 
-Version 2 added the ``answers`` columns ``selection_name`` and ``selection_score`` (query selection). An intact
-version-1 store is migrated when it is opened: the two columns are added, NULL for the answers it holds, which read
-back as before. A store of a later version than this code's is refused.
+Version 2 added the ``answers`` columns ``selection_name`` and ``selection_score`` (query selection); version 3 the
+column ``action_shape`` (action vectors). An answer with an ``action_shape`` holds its agent actions
+(``agent_actions``: ``(T, *action_shape)`` float64 bytes) and its corrections (JSON ``{"step": [numbers]}``) as
+vectors, and so do its labels (``agent_action`` and ``action`` hold a vector's float64 bytes: SQLite keeps a BLOB as
+it is in an INTEGER column). An intact store of an earlier version is migrated when it is opened: the columns are
+added, NULL for the answers it holds, which read back as before. A store of a later version than this code's is
+refused.
 """
 
 from __future__ import annotations
@@ -38,7 +44,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from sb3_icopro.labelers.base import Correction, Observation, Query
+from sb3_icopro.labelers.base import Correction, Observation, Query, is_continuous
 
 if TYPE_CHECKING:
     from sb3_icopro.labelers.salvage import SalvageReport
@@ -46,7 +52,7 @@ if TYPE_CHECKING:
 logger = logging.getLogger(__name__)
 
 SCHEMA_NAME = "sb3_icopro.label_store"
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 _SQLITE_HEADER = b"SQLite format 3\x00"
 _TABLES = ("schema", "answers", "labels", "observations", "pending_writes")
 
@@ -66,6 +72,7 @@ CREATE TABLE answers (
     checksum INTEGER NOT NULL,
     selection_name TEXT,
     selection_score REAL,
+    action_shape TEXT,
     UNIQUE (run_id, iteration, segment_index)
 );
 CREATE TABLE labels (
@@ -95,11 +102,14 @@ CREATE TABLE pending_writes (
     started_at REAL NOT NULL,
     query_keys TEXT NOT NULL
 );
-CREATE VIEW label_rows AS
-    SELECT labels.id AS label_id, answers.run_id, answers.iteration, answers.segment_index, answers.env_index,
-           labels.step, labels.agent_action, labels.action, labels.all_good, answers.labeler_name, answers.created_at
-    FROM labels JOIN answers ON labels.answer_id = answers.id;
+{label_rows}
 """
+_LABEL_ROWS = """CREATE VIEW label_rows AS
+    SELECT labels.id AS label_id, answers.run_id, answers.iteration, answers.segment_index, answers.env_index,
+           labels.step, labels.agent_action, labels.action, labels.all_good, answers.labeler_name, answers.created_at,
+           answers.action_shape
+    FROM labels JOIN answers ON labels.answer_id = answers.id;"""
+_SCHEMA = _SCHEMA.format(label_rows=_LABEL_ROWS)
 
 
 # From a schema version to the next, in one transaction; ADD COLUMN puts the columns where _SCHEMA has them (last).
@@ -107,6 +117,11 @@ _MIGRATIONS: dict[int, tuple[str, ...]] = {
     1: (
         "ALTER TABLE answers ADD COLUMN selection_name TEXT",
         "ALTER TABLE answers ADD COLUMN selection_score REAL",
+    ),
+    2: (
+        "ALTER TABLE answers ADD COLUMN action_shape TEXT",
+        "DROP VIEW label_rows",
+        _LABEL_ROWS,
     ),
 }
 
@@ -133,8 +148,9 @@ class StoredAnswer:
     :param iteration: the query's iteration
     :param segment_index: the query's segment index within its iteration
     :param env_index: the vectorised env that played the segment
-    :param agent_actions: (T,) the agent's actions over the segment
-    :param correction: the answer
+    :param agent_actions: (T,) the agent's actions over the segment; ``(T, *action_shape)`` float64 action vectors for
+        a Box action space
+    :param correction: the answer (its actions float64 vectors for a Box action space)
     :param labeler_name: who answered
     :param created_at: when it was stored (Unix time, seconds)
     :param selection_name: what chose the segment (``Query.selection_name``); ``None`` where unknown
@@ -158,8 +174,8 @@ class StoredLabel:
     """One label (a state and the action it should get), as stored.
 
     :param observation: the labeled state, as the labeler saw it (a dict of arrays for Dict spaces)
-    :param agent_action: what the agent did there
-    :param action: the label action (the agent's own for an "all good" label)
+    :param agent_action: what the agent did there (an integer; a float64 action vector for a Box action space)
+    :param action: the label action (the agent's own for an "all good" label; a vector for a Box action space)
     :param all_good: True when the label comes from an "all good" answer
     """
 
@@ -169,8 +185,8 @@ class StoredLabel:
     env_index: int
     step: int
     observation: Observation
-    agent_action: int
-    action: int
+    agent_action: int | np.ndarray
+    action: int | np.ndarray
     all_good: bool
     labeler_name: str
     created_at: float
@@ -228,12 +244,32 @@ def _checksum(*values: Any) -> int:
     return crc
 
 
-def answer_checksum(values: Sequence[Any], selection_name: str | None, selection_score: float | None) -> int:
+def answer_checksum(
+    values: Sequence[Any], selection_name: str | None, selection_score: float | None, action_shape: str | None = None
+) -> int:
     """The checksum of an ``answers`` row: its columns ``run_id`` ... ``created_at``, then the selection columns
-    when either is set (so that the rows of a version-1 store, which have none, keep their checksums)."""
+    when either is set, then ``action_shape`` when set (so that the rows of earlier versions keep their checksums)."""
+    if action_shape is not None:
+        return _checksum(*values, selection_name, selection_score, action_shape)
     if selection_name is None and selection_score is None:
         return _checksum(*values)
     return _checksum(*values, selection_name, selection_score)
+
+
+VECTOR_DTYPE = "<f8"
+"""How action vectors are stored: little-endian float64 (exact for float32 and float64 actions)."""
+
+
+def _vector_bytes(action: Any) -> bytes:
+    return np.asarray(action, dtype=VECTOR_DTYPE).tobytes()
+
+
+def decode_vectors(data: bytes, shape: Sequence[int]) -> np.ndarray:
+    """Action vectors from their stored bytes: ``(N, *shape)`` float64.
+
+    :raises ValueError: when the bytes are not a whole number of vectors of that shape
+    """
+    return np.frombuffer(data, dtype=VECTOR_DTYPE).reshape(-1, *shape).astype(np.float64)
 
 
 def _encode_observation(observation: np.ndarray) -> tuple[str, str, bytes]:
@@ -245,26 +281,50 @@ def _encode_observation(observation: np.ndarray) -> tuple[str, str, bytes]:
 
 
 def decode_answer(
-    values: Sequence[Any], selection_name: str | None = None, selection_score: float | None = None
+    values: Sequence[Any],
+    selection_name: str | None = None,
+    selection_score: float | None = None,
+    action_shape: str | None = None,
 ) -> StoredAnswer:
-    """The answer held by the columns ``run_id`` ... ``created_at`` and the selection columns of an ``answers`` row.
+    """The answer held by the columns ``run_id`` ... ``created_at``, the selection columns and ``action_shape`` of an
+    ``answers`` row.
 
     :raises ValueError: when the columns do not decode (bad JSON, a length that is not a whole number of actions)
     """
     run_id, iteration, segment_index, env_index, agent_actions, status, corrections, name, created = values
-    actions = {int(step): int(action) for step, action in json.loads(corrections).items()}
+    actions: dict[int, Any]
+    if action_shape is None:
+        actions = {int(step): int(action) for step, action in json.loads(corrections).items()}
+        agent = np.frombuffer(agent_actions, dtype="<i8").astype(np.int64)
+    else:
+        shape = action_shape_of(action_shape)
+        agent = decode_vectors(agent_actions, shape)
+        actions = {
+            int(step): np.asarray(action, dtype=np.float64).reshape(shape) for step, action in json.loads(corrections).items()
+        }
     return StoredAnswer(
         run_id=run_id,
         iteration=iteration,
         segment_index=segment_index,
         env_index=env_index,
-        agent_actions=np.frombuffer(agent_actions, dtype="<i8").astype(np.int64),
+        agent_actions=agent,
         correction=Correction(skipped=True) if status == "skipped" else Correction(actions),
         labeler_name=name,
         created_at=created,
         selection_name=selection_name,
         selection_score=None if selection_score is None else float(selection_score),
     )
+
+
+def action_shape_of(text: str) -> tuple[int, ...]:
+    """The shape of an action vector from its ``action_shape`` column (a JSON list of non-negative integers).
+
+    :raises ValueError: when it is not one
+    """
+    shape = json.loads(text)
+    if not isinstance(shape, list) or not shape or not all(type(n) is int and n >= 0 for n in shape):
+        raise ValueError(f"action_shape {text!r} is not a JSON list of sizes")
+    return tuple(shape)
 
 
 def decode_array(dtype: str, shape: str, data: bytes) -> np.ndarray:
@@ -467,16 +527,30 @@ class LabelStore:
             raise self._corrupt(f"could not write ({error})") from error
 
     def _insert_answer(self, query: Query, correction: Correction, labeler_name: str, now: float) -> None:
-        agent_actions = np.asarray(query.actions, dtype="<i8").tobytes()
         status = "skipped" if correction.skipped else "all_good" if correction.all_good else "corrected"
-        actions = {int(step): int(action) for step, action in sorted(correction.actions.items())}
-        corrections_json = json.dumps(actions)
+        action_shape: str | None
+        encode: Any
+        if is_continuous(query):
+            action_shape = json.dumps(list(np.shape(query.actions)[1:]))
+            agent_actions = _vector_bytes(query.actions)
+            actions: dict[int, Any] = {
+                int(step): np.asarray(action, dtype=np.float64) for step, action in sorted(correction.actions.items())
+            }
+            corrections_json = json.dumps({step: action.ravel().tolist() for step, action in actions.items()})
+            encode = _vector_bytes
+        else:
+            action_shape = None
+            agent_actions = np.asarray(query.actions, dtype="<i8").tobytes()
+            actions = {int(step): int(action) for step, action in sorted(correction.actions.items())}
+            corrections_json = json.dumps(actions)
+            encode = int
         existing = self._connection.execute(
-            "SELECT agent_actions, status, corrections FROM answers WHERE run_id=? AND iteration=? AND segment_index=?",
+            "SELECT agent_actions, status, corrections, action_shape FROM answers "
+            "WHERE run_id=? AND iteration=? AND segment_index=?",
             (self.run_id, query.iteration, query.segment_index),
         ).fetchone()
         if existing is not None:
-            if tuple(existing) == (agent_actions, status, corrections_json):
+            if tuple(existing) == (agent_actions, status, corrections_json, action_shape):
                 return  # the same answer again (a resumed run): stored once
             raise LabelStoreConflictError(
                 f"{self.path}: run {self.run_id!r} already holds a different answer to iteration {query.iteration}, "
@@ -498,8 +572,9 @@ class LabelStore:
         selection = (query.selection_name, score)
         answer_id = self._connection.execute(
             "INSERT INTO answers (run_id, iteration, segment_index, env_index, agent_actions, status, corrections, "
-            "labeler_name, created_at, checksum, selection_name, selection_score) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-            (*answer, answer_checksum(answer, *selection), *selection),
+            "labeler_name, created_at, checksum, selection_name, selection_score, action_shape) "
+            "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            (*answer, answer_checksum(answer, *selection, action_shape), *selection, action_shape),
         ).lastrowid
         if status == "skipped":
             return
@@ -507,8 +582,9 @@ class LabelStore:
         observations = query.observations
         items = list(observations.items()) if isinstance(observations, dict) else [("", observations)]
         for step in steps:
-            agent_action = int(query.actions[step])
-            label = (answer_id, step, agent_action, actions.get(step, agent_action), int(status == "all_good"))
+            agent_action = encode(query.actions[step])
+            action = encode(actions[step]) if step in actions else agent_action
+            label = (answer_id, step, agent_action, action, int(status == "all_good"))
             label_id = self._connection.execute(
                 "INSERT INTO labels (answer_id, step, agent_action, action, all_good, checksum) VALUES (?, ?, ?, ?, ?, ?)",
                 (*label, _checksum(*label)),
@@ -538,14 +614,18 @@ class LabelStore:
 
     _ANSWER_COLUMNS = (
         "run_id, iteration, segment_index, env_index, agent_actions, status, corrections, labeler_name, created_at, "
-        "checksum, selection_name, selection_score, id"
+        "checksum, selection_name, selection_score, action_shape, id"
     )
 
     def _answer_from_row(self, row: Sequence[Any]) -> StoredAnswer:
-        *values, checksum, selection_name, selection_score, answer_id = row
-        if answer_checksum(values, selection_name, selection_score) != checksum:
-            raise self._corrupt(f"answer {answer_id} (iteration {values[1]}, segment {values[2]}) fails its checksum")
-        return decode_answer(values, selection_name, selection_score)
+        *values, checksum, selection_name, selection_score, action_shape, answer_id = row
+        where = f"answer {answer_id} (iteration {values[1]}, segment {values[2]})"
+        if answer_checksum(values, selection_name, selection_score, action_shape) != checksum:
+            raise self._corrupt(f"{where} fails its checksum")
+        try:
+            return decode_answer(values, selection_name, selection_score, action_shape)
+        except ValueError as error:
+            raise self._corrupt(f"{where} cannot be decoded ({error})") from error
 
     def answer(self, run_id: str, iteration: int, segment_index: int) -> StoredAnswer | None:
         """The stored answer to the query (``iteration``, ``segment_index``) of run ``run_id``, or ``None``."""
@@ -597,6 +677,13 @@ class LabelStore:
                 observations[key] = decode_array(dtype, shape, data)
             except (TypeError, ValueError) as error:
                 raise self._corrupt(f"the observation of label {label_id} cannot be decoded ({error})") from error
+        if answer.agent_actions.ndim > 1:  # action vectors
+            try:
+                agent_action, action = (
+                    decode_vectors(data, answer.agent_actions.shape[1:])[0] for data in (agent_action, action)
+                )
+            except (TypeError, ValueError, IndexError) as error:
+                raise self._corrupt(f"the actions of label {label_id} cannot be decoded ({error})") from error
         return StoredLabel(
             run_id=answer.run_id,
             iteration=answer.iteration,
