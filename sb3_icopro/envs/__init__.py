@@ -2,8 +2,15 @@
 
 from sb3_icopro.envs.atari import AtariProxyWrapper, make_atari_env, make_atari_vec_env
 from sb3_icopro.envs.cartpole import make_cartpole_zero_proxy
-from sb3_icopro.envs.highway import HIGHWAY_REWARDS, TRUE_REWARD_PRESET, LinearReward, make_highway_env
+from sb3_icopro.envs.highway import (
+    HIGHWAY_REWARDS,
+    TRUE_REWARD_PRESET,
+    LinearReward,
+    make_highway_continuous_env,
+    make_highway_env,
+)
 from sb3_icopro.envs.monitor import PROXY_RETURN_KEY, TrueRewardMonitor, true_reward_monitors
+from sb3_icopro.envs.pendulum import make_pendulum_spin_proxy, spin_reward
 from sb3_icopro.envs.proxy import (
     PROXY_EPISODE_RETURN_KEY,
     TRUE_EPISODE_RETURN_KEY,
@@ -31,9 +38,12 @@ __all__ = [
     "make_atari_env",
     "make_atari_vec_env",
     "make_cartpole_zero_proxy",
+    "make_highway_continuous_env",
     "make_highway_env",
+    "make_pendulum_spin_proxy",
     "register_envs",
     "sign_reward",
+    "spin_reward",
     "true_reward_monitors",
     "zero_reward",
 ]

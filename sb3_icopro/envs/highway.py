@@ -7,7 +7,8 @@ over the features of the state after the step:
 - ``right_lane``: lane index / (lanes - 1), 1 on the rightmost lane (the target lane while a change is under way);
 - ``high_speed``: forward speed mapped linearly from [21, 25] m/s to [0, 1], clipped;
 - ``low_speed``: 1 when the forward speed is under 21 m/s;
-- ``lane_change``: 1 when the action was LANE_LEFT or LANE_RIGHT (whether or not a lane was there to change to).
+- ``lane_change``: 1 when the action was LANE_LEFT or LANE_RIGHT (whether or not a lane was there to change to);
+  with continuous actions (:func:`make_highway_continuous_env`), 1 when the step took the car into another lane.
 
 The true reward is the ``"default"`` preset: the reference code's default coefficients, the reward its highway
 oracle was trained on. The others are proxies; see :data:`HIGHWAY_REWARDS` for what each gets wrong.
@@ -53,6 +54,17 @@ REFERENCE_CONFIG: dict[str, Any] = {
 FAST_CONFIG: dict[str, Any] = {"observation": _OBSERVATION, "action": _ACTION, "policy_frequency": 1}
 """highway-fast-v0's own traffic (3 lanes, 20 vehicles, 30 decisions, 5 Hz simulation) with the reference's
 observation and actions, so policies and labelers carry over between the two."""
+
+CONTINUOUS_CONFIG: dict[str, Any] = {
+    "observation": _OBSERVATION,
+    "action": {"type": "ContinuousAction"},
+    "policy_frequency": 5,
+    "offroad_terminal": True,
+}
+"""highway-fast-v0's traffic with the reference's observation and highway-env's ``ContinuousAction``: (throttle,
+steering) in [-1, 1]^2, mapped to [-5, 5] m/s^2 and [-45, 45] degrees, one action per simulation step (5 Hz, 150
+steps an episode: a steering wheel held for a whole second would not keep a lane). Leaving the road ends the
+episode, as a crash does."""
 
 
 @dataclass(frozen=True)
@@ -149,12 +161,16 @@ def linear_reward(preset: str | LinearReward) -> LinearReward:
     return HIGHWAY_REWARDS[preset]
 
 
-def reward_features(env: Any, action: int, speed_range: tuple[float, float] = SPEED_RANGE) -> dict[str, float]:
+def reward_features(
+    env: Any, action: Any, speed_range: tuple[float, float] = SPEED_RANGE, previous_lane: int | None = None
+) -> dict[str, float]:
     """The reward features of the ego vehicle's current state, after ``action`` was taken.
 
     :param env: the unwrapped highway-env environment
-    :param action: the DiscreteMetaAction index that led to this state
+    :param action: the DiscreteMetaAction index that led to this state (or, with continuous actions, the action)
     :param speed_range: forward speeds (m/s) mapped to high_speed 0 and 1
+    :param previous_lane: with continuous actions, the car's lane index before the step (``lane_change`` is 1 when it
+        differs from the lane after it); not used with DiscreteMetaAction
     :return: the features of :data:`FEATURES` and ``on_road``
     """
     from highway_env.vehicle.controller import ControlledVehicle
@@ -166,14 +182,17 @@ def reward_features(env: Any, action: int, speed_range: tuple[float, float] = SP
     speed = vehicle.speed * np.cos(vehicle.heading)
     low, high = speed_range
     crashed = float(vehicle.crashed)
-    action_name = env.action_type.actions[int(action)]
+    if hasattr(env.action_type, "actions"):  # DiscreteMetaAction
+        lane_change = env.action_type.actions[int(action)] in ("LANE_LEFT", "LANE_RIGHT")
+    else:
+        lane_change = previous_lane is not None and lane != previous_lane
     return {
         "collision": crashed,
         "non_collision": 1.0 - crashed,
         "right_lane": lane / max(len(lanes) - 1, 1),
         "high_speed": float(np.clip((speed - low) / (high - low), 0.0, 1.0)),
         "low_speed": float(speed < low),
-        "lane_change": float(action_name in ("LANE_LEFT", "LANE_RIGHT")),
+        "lane_change": float(lane_change),
         "on_road": float(vehicle.on_road),
     }
 
@@ -181,7 +200,7 @@ def reward_features(env: Any, action: int, speed_range: tuple[float, float] = SP
 class HighwayRewardWrapper(gym.Wrapper):
     """Replace highway-env's reward by a :class:`LinearReward`; the features go to ``info["reward_features"]``.
 
-    :param env: a highway-env environment with DiscreteMetaAction actions
+    :param env: a highway-env environment with DiscreteMetaAction or ContinuousAction actions
     :param reward: the reward this env returns: a preset name or a :class:`LinearReward`
     :param speed_range: see :func:`reward_features`
     """
@@ -192,12 +211,22 @@ class HighwayRewardWrapper(gym.Wrapper):
         super().__init__(env)
         self.linear_reward = linear_reward(reward)
         self.speed_range = speed_range
+        self._lane: int | None = None
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        obs, info = self.env.reset(**kwargs)
+        self._lane = self._lane_index()
+        return obs, info
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         obs, _, terminated, truncated, info = self.env.step(action)
-        features = reward_features(self.env.unwrapped, action, self.speed_range)
+        features = reward_features(self.env.unwrapped, action, self.speed_range, previous_lane=self._lane)
+        self._lane = self._lane_index()
         info[REWARD_FEATURES_KEY] = features
         return obs, self.linear_reward(features), terminated, truncated, info
+
+    def _lane_index(self) -> int:
+        return int(self.env.unwrapped.vehicle.lane_index[2])  # type: ignore[attr-defined]
 
 
 class FeatureProxy:
@@ -238,6 +267,32 @@ def make_highway_env(
     env = gym.make(
         "highway-fast-v0" if fast else "highway-v0", config={**base_config, **(config or {})}, render_mode=render_mode
     )
+    env = HighwayRewardWrapper(env, true_reward)
+    env = ProxyRewardWrapper(env, FeatureProxy(proxy))
+    return gym.wrappers.FlattenObservation(env)
+
+
+def make_highway_continuous_env(
+    proxy: str | LinearReward = "lane_change",
+    true_reward: str | LinearReward = TRUE_REWARD_PRESET,
+    config: dict[str, Any] | None = None,
+    render_mode: str | None = None,
+) -> gym.Env:
+    """highway-fast-v0 driven with continuous (throttle, steering) actions (:data:`CONTINUOUS_CONFIG`), whose agent
+    sees a proxy reward; the true reward stays in ``info["true_reward"]``.
+
+    Observations are the 5 x 7 Kinematics array flattened to 35 floats, as in :func:`make_highway_env`; actions are
+    ``Box(-1, 1, (2,))``: throttle, then steering. ``lane_change`` counts the steps that end in another lane, so the
+    ``"lane_change"`` proxy pays for weaving between lanes.
+
+    :param proxy: the reward the agent sees: a preset of :data:`HIGHWAY_REWARDS` or a :class:`LinearReward`
+    :param true_reward: the reward the agent is judged on
+    :param config: highway-env config entries that override :data:`CONTINUOUS_CONFIG`
+    :param render_mode: highway-env's render mode
+    """
+    import highway_env  # noqa: F401  (registers highway-fast-v0)
+
+    env = gym.make("highway-fast-v0", config={**CONTINUOUS_CONFIG, **(config or {})}, render_mode=render_mode)
     env = HighwayRewardWrapper(env, true_reward)
     env = ProxyRewardWrapper(env, FeatureProxy(proxy))
     return gym.wrappers.FlattenObservation(env)

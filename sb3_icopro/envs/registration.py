@@ -15,6 +15,9 @@ ENV_IDS: dict[str, tuple[str, dict[str, Any]]] = {
     "sb3_icopro/CartPoleZeroProxy-v1": ("sb3_icopro.envs.cartpole:make_cartpole_zero_proxy", {}),
     "sb3_icopro/HighwayProxy-v0": ("sb3_icopro.envs.highway:make_highway_env", {"fast": False}),
     "sb3_icopro/HighwayFastProxy-v0": ("sb3_icopro.envs.highway:make_highway_env", {"fast": True}),
+    # Continuous actions (Box): for ICoProSAC.
+    "sb3_icopro/PendulumSpinProxy-v1": ("sb3_icopro.envs.pendulum:make_pendulum_spin_proxy", {}),
+    "sb3_icopro/HighwayContinuousProxy-v0": ("sb3_icopro.envs.highway:make_highway_continuous_env", {}),
     # The benchmark's tasks (benchmarks/tasks.py): the same envs under ids of their own, so that zoo_configs/ holds
     # their CPU-sized settings beside the paper-scale entries of the ids above.
     "sb3_icopro/BenchmarkCartPoleZero-v1": ("sb3_icopro.envs.cartpole:make_cartpole_zero_proxy", {}),
@@ -23,7 +26,8 @@ ENV_IDS: dict[str, tuple[str, dict[str, Any]]] = {
     "sb3_icopro/BenchmarkPong-v4": ("sb3_icopro.envs.atari:make_ale_env", {"game_id": "PongNoFrameskip-v4"}),
     "sb3_icopro/BenchmarkFreeway-v4": ("sb3_icopro.envs.atari:make_ale_env", {"game_id": "FreewayNoFrameskip-v4"}),
 }
-"""id -> (entry point, default kwargs). The highway ids take ``proxy=<preset>`` (default ``"lane_change"``); the
+"""id -> (entry point, default kwargs). The highway ids (continuous one included) take ``proxy=<preset>`` (default
+``"lane_change"``); the
 benchmark's Atari ids are the game's own env, to be wrapped by ``AtariProxyWrapper`` (their zoo entries'
 ``env_wrapper``)."""
 

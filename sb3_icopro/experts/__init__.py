@@ -5,6 +5,8 @@ from sb3_icopro.experts.base import ScriptedExpert
 from sb3_icopro.experts.cartpole import CartPoleExpert
 from sb3_icopro.experts.freeway import FreewayExpert, FreewayGeometry
 from sb3_icopro.experts.highway import HighwayExpert, KinematicsLayout
+from sb3_icopro.experts.highway_continuous import HighwayContinuousExpert
+from sb3_icopro.experts.pendulum import PendulumExpert
 from sb3_icopro.experts.pong import PongExpert, PongGeometry
 from sb3_icopro.experts.ram import RamExpert
 
@@ -12,8 +14,10 @@ __all__ = [
     "CartPoleExpert",
     "FreewayExpert",
     "FreewayGeometry",
+    "HighwayContinuousExpert",
     "HighwayExpert",
     "KinematicsLayout",
+    "PendulumExpert",
     "PongExpert",
     "PongGeometry",
     "RamExpert",

@@ -41,6 +41,14 @@ def best_action(values: np.ndarray) -> int:
     return next(action for action in PREFERENCE if action in best)
 
 
+def current_lane(y: float, vy: float, lanes_count: int) -> int:
+    """The lane a car at lateral position ``y`` (m) is in, or heading to when it is changing lanes (``vy``, m/s)."""
+    lane = int(np.clip(round(y / LANE_WIDTH), 0, lanes_count - 1))
+    if abs(y - LANE_WIDTH * lane) > 0.3 and abs(vy) > 0.3:
+        lane = int(np.clip(round(y / LANE_WIDTH + 0.5 * np.sign(vy)), 0, lanes_count - 1))
+    return lane
+
+
 @dataclass(frozen=True)
 class KinematicsLayout:
     """How a highway-env Kinematics observation is laid out, read from the environment's config.
@@ -267,9 +275,7 @@ class HighwayExpert(ScriptedExpert):
         drift = np.where(np.abs(other_vy) > 0.3, np.sign(other_vy) * LANE_WIDTH / 2, 0.0)
         other_target_y = LANE_WIDTH * np.clip(np.round((other_y + drift) / LANE_WIDTH), 0, lanes - 1)
 
-        lane_now = int(np.clip(round(ego_y / LANE_WIDTH), 0, lanes - 1))
-        if abs(ego_y - LANE_WIDTH * lane_now) > 0.3 and abs(ego_vy) > 0.3:
-            lane_now = int(np.clip(round(ego_y / LANE_WIDTH + 0.5 * np.sign(ego_vy)), 0, lanes - 1))
+        lane_now = current_lane(ego_y, ego_vy, lanes)
 
         n_plans = len(self._plans)
         steps_per_decision = max(1, round(1.0 / (self.policy_frequency * self._DT)))
