@@ -5,7 +5,11 @@
 
 Tasks: ``highway-fast`` (highway-fast-v0, its default config and reward), ``highway-reference`` (highway-v0 in the
 ICoPro reference setting, highway-env's own reward), ``highway-fast-proxy`` (``sb3_icopro/HighwayFastProxy-v0``,
-the project's true reward), ``pong`` and ``freeway`` (SB3's AtariWrapper, raw game score of whole games).
+the project's true reward), ``pong`` and ``freeway`` (SB3's AtariWrapper, raw game score of whole games), and the
+continuous-action tasks ``pendulum-spin`` (``sb3_icopro/PendulumSpinProxy-v1``) and ``highway-continuous``
+(``sb3_icopro/HighwayContinuousProxy-v0``), true reward, where the labelers' own policies are measured too: the
+expert, and the expert whose action is replaced by a uniformly random one in 30% of the steps (what the ``noisy``
+labeler answers), beside a policy that pursues the proxy (Pendulum) or does nothing.
 Episode ``i`` uses seed ``i``. The experts play with ``role="policy"``.
 """
 
@@ -23,16 +27,37 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from sb3_icopro.envs.highway import REFERENCE_CONFIG
-from sb3_icopro.experts import FreewayExpert, HighwayExpert, PongExpert
+from sb3_icopro.envs.highway import REFERENCE_CONFIG, labeler_config
+from sb3_icopro.experts import FreewayExpert, HighwayContinuousExpert, HighwayExpert, PendulumExpert, PongExpert
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results" / "expert_scores.json"
+CONTINUOUS_IDS = {
+    "pendulum-spin": "sb3_icopro/PendulumSpinProxy-v1",
+    "highway-continuous": "sb3_icopro/HighwayContinuousProxy-v0",
+}
+NOISE = 0.3  # the noisy labeler's random_action_prob
 
 
-Policy = Callable[[Any, dict[str, Any]], int]
+Policy = Callable[[Any, dict[str, Any]], Any]
+
+
+def noisy(policy: Policy, space: gym.spaces.Box, prob: float, seed: int) -> Policy:
+    """``policy`` with its action replaced, with probability ``prob``, by one drawn uniformly from ``space``."""
+    rng = np.random.default_rng(seed)
+
+    def act(observation: Any, info: dict[str, Any]) -> Any:
+        if rng.random() < prob:
+            return rng.uniform(space.low, space.high).astype(space.dtype)
+        return policy(observation, info)
+
+    return act
 
 
 def make_env(task: str) -> gym.Env:
+    if task in CONTINUOUS_IDS:
+        import sb3_icopro.envs  # registers sb3_icopro/...
+
+        return gym.make(CONTINUOUS_IDS[task])
     if task.startswith("highway"):
         import highway_env  # noqa: F401  (registers the ids)
 
@@ -55,7 +80,22 @@ def make_env(task: str) -> gym.Env:
 
 
 def policies(task: str, env: gym.Env) -> dict[str, Policy]:
-    """The expert and a trivial baseline for ``task``."""
+    """The expert and a trivial baseline for ``task`` (and the noisy labeler's policy, for continuous actions)."""
+    if task in CONTINUOUS_IDS:
+        space = env.action_space
+        assert isinstance(space, gym.spaces.Box)
+        if task == "pendulum-spin":
+            expert: Any = PendulumExpert()
+            # The proxy's optimum: full torque along the motion, which spins the pendulum ever faster.
+            baseline = ("proxy: spin", lambda observation, info: np.array([2.0 if observation[2] >= 0 else -2.0], np.float32))
+        else:
+            expert = HighwayContinuousExpert.from_config(labeler_config(fast=True))
+            baseline = ("zero action", lambda observation, info: np.zeros(2, np.float32))
+        return {
+            "expert": expert.act,
+            f"noisy {NOISE:.0%}": noisy(expert.act, space, NOISE, seed=0),
+            baseline[0]: baseline[1],
+        }
     if task.startswith("highway"):
         expert = HighwayExpert.from_env(env)
         return {"expert": expert.act, "always IDLE": lambda observation, info: 1}
@@ -75,6 +115,8 @@ def run_episode(env: gym.Env, policy: Policy, seed: int, true_return_key: str | 
         if "speed" in info:
             speeds.append(float(info["speed"]))
     episode = {"return": float(info[true_return_key]) if true_return_key else total, "steps": steps}
+    if "proxy_episode_return" in info:
+        episode["proxy_return"] = float(info["proxy_episode_return"])
     if "crashed" in info:
         episode["crashed"] = float(info["crashed"])
         episode["speed"] = float(np.mean(speeds))
@@ -93,10 +135,17 @@ def summarise(episodes: list[dict[str, float]], seconds: float) -> dict[str, Any
         "seconds": round(seconds, 1),
         "returns": [round(float(value), 3) for value in returns],
     }
+    if "proxy_return" in episodes[0]:
+        summary["proxy_mean"] = round(float(np.mean([episode["proxy_return"] for episode in episodes])), 3)
     if "crashed" in episodes[0]:
         summary["crash_rate"] = round(float(np.mean([episode["crashed"] for episode in episodes])), 3)
         summary["mean_speed"] = round(float(np.mean([episode["speed"] for episode in episodes])), 2)
     return summary
+
+
+def machine() -> dict[str, str]:
+    """Where a task was measured (tasks measured before this was recorded per task share the file's ``machine``)."""
+    return {"python": platform.python_version(), "platform": platform.platform(), **versions()}
 
 
 def versions() -> dict[str, str]:
@@ -111,7 +160,15 @@ def versions() -> dict[str, str]:
     return found
 
 
-DEFAULT_EPISODES = {"highway-fast": 30, "highway-reference": 20, "highway-fast-proxy": 20, "pong": 20, "freeway": 20}
+DEFAULT_EPISODES = {
+    "highway-fast": 30,
+    "highway-reference": 20,
+    "highway-fast-proxy": 20,
+    "pong": 20,
+    "freeway": 20,
+    "pendulum-spin": 20,
+    "highway-continuous": 20,
+}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -127,11 +184,11 @@ def main(argv: list[str] | None = None) -> None:
     for task in args.tasks:
         env = make_env(task)
         n_episodes = args.episodes or DEFAULT_EPISODES[task]
-        key = "true_episode_return" if task == "highway-fast-proxy" else None
+        key = "true_episode_return" if task == "highway-fast-proxy" or task in CONTINUOUS_IDS else None
         command = "python benchmarks/expert_scores.py " + " ".join(argv if argv is not None else sys.argv[1:])
-        results["tasks"][task] = {"command": command.strip(), "date": time.strftime("%Y-%m-%d")}
+        results["tasks"][task] = {"command": command.strip(), "date": time.strftime("%Y-%m-%d"), "machine": machine()}
         for name, policy in policies(task, env).items():
-            if name != "expert" and not args.baselines:
+            if name != "expert" and not name.startswith("noisy") and not args.baselines:
                 continue
             start = time.time()
             episodes = [run_episode(env, policy, seed, key) for seed in range(n_episodes)]
@@ -144,7 +201,6 @@ def main(argv: list[str] | None = None) -> None:
             )
         env.close()
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        results["machine"] = {"python": platform.python_version(), "platform": platform.platform(), **versions()}
         args.out.write_text(json.dumps(results, indent=1) + "\n")
 
 
