@@ -115,18 +115,19 @@ class NoisyLabeler(LabelerWrapper):
     def _perturb(self, query: Query, correction: Correction) -> Correction:
         if correction.skipped or correction.all_good:
             return correction
+        n_actions = self._n_actions(query) if self.action_space is None else 0
         actions = {}
         for step, action in correction.actions.items():
             if self.rng.random() < self.random_action_prob:
-                action = self._random_action(query)
+                action = self._random_action(n_actions)
                 self.n_replaced += 1
             actions[step] = action
         return Correction(actions)
 
-    def _random_action(self, query: Query) -> Action:
+    def _random_action(self, n_actions: int) -> Action:
         box = self.action_space
         if box is None:
-            return int(self.rng.integers(self._n_actions(query)))
+            return int(self.rng.integers(n_actions))
         return self.rng.uniform(box.low.astype(np.float64), box.high.astype(np.float64)).astype(box.dtype)
 
 
