@@ -17,6 +17,8 @@ import secrets
 from importlib import resources
 from typing import Any
 
+import numpy as np
+
 try:
     from fastapi import FastAPI, HTTPException, Request
     from fastapi.responses import HTMLResponse, JSONResponse, Response
@@ -25,6 +27,7 @@ except ImportError as error:  # pragma: no cover - depends on the install
     raise ImportError("The web labeler needs FastAPI and uvicorn: pip install 'sb3-icopro[web]'") from error
 
 from sb3_icopro.labelers.base import Correction
+from sb3_icopro.web.batch import action_json
 from sb3_icopro.web.state import LabelingState, SubmitError, answer_kind, labels_of, selection_json
 
 TOKEN_HEADER = "X-Label-Token"
@@ -55,7 +58,9 @@ def parse_answer(body: bytes) -> tuple[str | None, int, int, Correction]:
     """The (batch id, iteration, segment index, correction) of an answer's JSON body.
 
     The body is ``{"iteration": int, "segment_index": int, "answer": "all_good" | "corrected" | "skipped",
-    "actions": {"<step>": action, ...}, "batch_id": str (optional)}``; ``actions`` only with ``"corrected"``.
+    "actions": {"<step>": action, ...}, "batch_id": str (optional)}``; ``actions`` only with ``"corrected"``. An
+    action is an integer, or a list of numbers for a Box action space (read as a float64 array; its shape and
+    bounds are checked with the query, by :func:`~sb3_icopro.labelers.validate_corrections`).
 
     :raises SubmitError: 400 for malformed JSON, 422 for well-formed JSON that is not such an answer
     """
@@ -87,7 +92,7 @@ def parse_answer(body: bytes) -> tuple[str | None, int, int, Correction]:
         if not actions:
             raise SubmitError(422, "A 'corrected' answer needs at least one corrective action (or answer 'all_good')")
         # Keys that are not decimal integers are passed on as they are, so validation names them.
-        steps = {int(step) if _DECIMAL.fullmatch(step) else step: action for step, action in actions.items()}
+        steps = {int(step) if _DECIMAL.fullmatch(step) else step: _action(step, action) for step, action in actions.items()}
         correction = Correction(steps)  # type: ignore[arg-type]
     elif kind in ("all_good", "skipped"):
         if actions:
@@ -96,6 +101,15 @@ def parse_answer(body: bytes) -> tuple[str | None, int, int, Correction]:
     else:
         raise SubmitError(422, f"'answer' must be 'all_good', 'corrected' or 'skipped', got {kind!r}")
     return batch_id, payload["iteration"], payload["segment_index"], correction
+
+
+def _action(step: str, action: Any) -> Any:
+    """An answer's action: a list of numbers becomes a float64 array; anything else is left for validation to judge."""
+    if not isinstance(action, list):
+        return action
+    if not all(isinstance(value, int | float) and not isinstance(value, bool) for value in action):
+        raise SubmitError(422, f"Step {step}: an action vector must be a list of numbers, got {_shown(action)}")
+    return np.asarray(action, dtype=np.float64)
 
 
 def _shown(value: Any, limit: int = 40) -> str:
@@ -175,7 +189,7 @@ def create_app(state: LabelingState, token: str, max_body_bytes: int = MAX_BODY_
                     "iteration": answer.iteration,
                     "segment_index": answer.segment_index,
                     "answer": answer_kind(answer.correction),
-                    "actions": {str(step): action for step, action in sorted(answer.correction.actions.items())},
+                    "actions": {str(step): action_json(action) for step, action in sorted(answer.correction.actions.items())},
                     "n_labels": labels_of(answer.correction, len(answer.agent_actions)),
                     "labeler_name": answer.labeler_name,
                     "created_at": answer.created_at,

@@ -2,8 +2,10 @@
 
 On disk a batch is a folder (``<run_dir>/pending``) that a standalone server or a restarted run can serve::
 
-    batch.json          format, batch id, run id, iteration, action names, and per query its actions, rewards,
-                        buffer positions, observation layout and why it was chosen (selector name and score)
+    batch.json          format, batch id, run id, iteration, action names, the bounds of a Box action space
+                        (``action_low``, ``action_high``; absent or null for a discrete one), and per query its actions
+                        (integers, or lists of numbers for a Box), rewards, buffer positions, observation layout and
+                        why it was chosen (selector name and score)
     observations.npz    the queried observations (numeric arrays, read back with allow_pickle=False)
     frames/<segment>_<step>.png
 
@@ -24,8 +26,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from gymnasium import spaces
 
-from sb3_icopro.labelers.base import Query
+from sb3_icopro.labelers.base import Action, Query, is_continuous
 from sb3_icopro.web.frames import encode_png
 
 BATCH_FORMAT = "sb3_icopro.web.batch/1"
@@ -52,13 +55,16 @@ class PendingBatch:
     :param batch_id: a random id; frame URLs carry it, so a browser never shows a frame of another batch
     :param run_id: the run (label-store run id) that asked
     :param iteration: the ICoPro iteration of the queries
-    :param n_actions: size of the discrete action space
-    :param action_names: one name per action
+    :param n_actions: size of the discrete action space; for a Box action space, the number of its dimensions
+    :param action_names: one name per action (per dimension, for a Box action space)
     :param queries: the queries, observations included (answers are recorded with them)
     :param created_at: when the batch was published (Unix time)
     :param deadline: when unanswered queries are skipped (Unix time), ``None`` to wait for ever
     :param pid: the process that asked (a standalone server reports whether it still runs)
     :param frames_dir: where PNGs are read from when not held in memory
+    :param action_low: for a Box action space (one-dimensional), its lower bound per dimension; ``None`` for a
+        discrete one
+    :param action_high: its upper bound per dimension
     """
 
     batch_id: str
@@ -71,6 +77,8 @@ class PendingBatch:
     deadline: float | None = None
     pid: int = field(default_factory=os.getpid)
     frames_dir: pathlib.Path | None = None
+    action_low: list[float] | None = None
+    action_high: list[float] | None = None
     _png: dict[tuple[int, int], bytes] = field(default_factory=dict, repr=False)
 
     @classmethod
@@ -81,17 +89,30 @@ class PendingBatch:
         n_actions: int,
         timeout: float | None = None,
         action_names: Sequence[str] | None = None,
+        action_space: spaces.Box | None = None,
     ) -> PendingBatch:
         """Build a batch from the labeler's queries, encoding every frame as PNG once.
 
         :param queries: the queries (all of one iteration)
         :param run_id: the run that asks
-        :param n_actions: size of the discrete action space
+        :param n_actions: size of the discrete action space (not used with ``action_space``)
         :param timeout: seconds until unanswered queries are skipped, ``None`` for no limit
         :param action_names: the names to show, instead of the queries' own
+        :param action_space: the Box action space of queries of action vectors (one-dimensional, bounded)
         """
         if not queries:
             raise ValueError("A batch needs at least one query")
+        low = high = None
+        if action_space is not None:
+            if not (isinstance(action_space, spaces.Box) and len(action_space.shape) == 1 and action_space.is_bounded()):
+                raise ValueError(f"The web page shows a bounded one-dimensional Box action space, not {action_space}")
+            n_actions = action_space.shape[0]
+            low, high = action_space.low.astype(float).tolist(), action_space.high.astype(float).tolist()
+            wrong = [query.key for query in queries if np.shape(query.actions)[1:] != action_space.shape]
+            if wrong:
+                raise ValueError(f"Queries {wrong} do not hold action vectors of shape {action_space.shape}")
+        elif any(is_continuous(query) for query in queries):
+            raise ValueError("Queries of action vectors need their Box action space: pass action_space=env.action_space")
         keys = [query.key for query in queries]
         if len(set(keys)) != len(keys):
             raise ValueError(f"Queries must have distinct (iteration, segment_index), got {keys}")
@@ -109,13 +130,37 @@ class PendingBatch:
             queries=list(queries),
             created_at=now,
             deadline=None if timeout is None else now + timeout,
+            action_low=low,
+            action_high=high,
             _png=png,
         )
 
     # ------------------------------------------------------------------------------------------------- reading
-    def action_name(self, action: int) -> str:
-        """The name the page shows for ``action``."""
-        return self.action_names[action] if 0 <= action < len(self.action_names) else f"action {action}"
+    @property
+    def continuous(self) -> bool:
+        """Whether the actions are vectors of a Box action space."""
+        return self.action_low is not None
+
+    @property
+    def action_space(self) -> spaces.Discrete | spaces.Box:
+        """The action space answers are validated against: ``Discrete(n_actions)``, or the Box of the bounds."""
+        if self.action_low is None or self.action_high is None:
+            return spaces.Discrete(self.n_actions)
+        return spaces.Box(np.array(self.action_low), np.array(self.action_high), dtype=np.float64)
+
+    def action_space_json(self) -> dict[str, Any]:
+        """The action space, for the page: ``{"kind": "discrete", "n": ...}`` or ``{"kind": "box", "low", "high"}``."""
+        if self.action_low is None:
+            return {"kind": "discrete", "n": self.n_actions}
+        return {"kind": "box", "low": self.action_low, "high": self.action_high}
+
+    def action_name(self, action: Action) -> str:
+        """The name the page shows for ``action`` (for a vector: each dimension's name and value)."""
+        if self.continuous:
+            values = np.asarray(action, dtype=np.float64).reshape(-1)
+            return ", ".join(f"{self.action_names[k]} {value:.3g}" for k, value in enumerate(values))
+        index = int(action)  # type: ignore[arg-type]
+        return self.action_names[index] if 0 <= index < len(self.action_names) else f"action {index}"
 
     def query(self, iteration: int, segment_index: int) -> Query | None:
         """The query with this key, or ``None``."""
@@ -160,7 +205,7 @@ class PendingBatch:
                     {
                         "segment_index": int(query.segment_index),
                         "env_index": int(query.env_index),
-                        "actions": [int(action) for action in query.actions],
+                        "actions": [action_json(action) for action in query.actions],
                         "rewards": [float(reward) for reward in query.rewards],
                         "buffer_positions": [int(position) for position in query.buffer_positions],
                         "observation_keys": keys,
@@ -181,6 +226,8 @@ class PendingBatch:
                 "iteration": self.iteration,
                 "n_actions": self.n_actions,
                 "action_names": self.action_names,
+                "action_low": self.action_low,
+                "action_high": self.action_high,
                 "created_at": self.created_at,
                 "deadline": self.deadline,
                 "pid": self.pid,
@@ -209,6 +256,12 @@ class PendingBatch:
             with np.load(directory / OBSERVATIONS_FILE, allow_pickle=False) as archive:
                 arrays = {name: archive[name] for name in archive.files}
             queries = [_query_from_entry(meta, index, entry, arrays) for index, entry in enumerate(meta["queries"])]
+            low, high = meta.get("action_low"), meta.get("action_high")  # absent from batches of discrete actions
+            bounds = [len(bound) for bound in (low, high) if bound is not None]
+            if bounds and bounds != [int(meta["n_actions"])] * 2:
+                raise ValueError(
+                    f"action_low {low} and action_high {high} are not the bounds of {meta['n_actions']} dimensions"
+                )
             return cls(
                 batch_id=str(meta["batch_id"]),
                 run_id=str(meta["run_id"]),
@@ -220,6 +273,8 @@ class PendingBatch:
                 deadline=None if meta.get("deadline") is None else float(meta["deadline"]),
                 pid=int(meta.get("pid", -1)),
                 frames_dir=directory / FRAMES_DIR,
+                action_low=None if low is None else [float(value) for value in low],
+                action_high=None if high is None else [float(value) for value in high],
             )
         except (OSError, KeyError, TypeError, ValueError) as error:
             raise BatchFormatError(f"{directory}: damaged batch ({type(error).__name__}: {error})") from error
@@ -244,6 +299,13 @@ def remove_batch(directory: str | pathlib.Path) -> None:
     shutil.rmtree(trash, ignore_errors=True)
 
 
+def action_json(action: Any) -> int | list[float]:
+    """An action as JSON: an integer, or a list of numbers for an action vector."""
+    if np.ndim(action) == 0:
+        return int(action)
+    return [float(value) for value in np.asarray(action, dtype=np.float64).reshape(-1)]
+
+
 def _frame_name(segment_index: int, step: int) -> str:
     return f"{int(segment_index)}_{int(step)}.png"
 
@@ -256,9 +318,14 @@ def _query_from_entry(meta: dict[str, Any], index: int, entry: dict[str, Any], a
     else:
         observations = {str(key): arrays[f"q{index}_{key_index}"] for key_index, key in enumerate(keys)}
     length = len(entry["actions"])
+    actions: np.ndarray
+    if meta.get("action_low") is None:
+        actions = np.array([int(action) for action in entry["actions"]], dtype=np.int64)
+    else:
+        actions = np.array(entry["actions"], dtype=np.float64).reshape(length, int(meta["n_actions"]))
     return Query(
         observations=observations,
-        actions=np.array([int(action) for action in entry["actions"]], dtype=np.int64),
+        actions=actions,
         rewards=np.array([float(reward) for reward in entry["rewards"]], dtype=np.float32),
         infos=[{} for _ in range(length)],
         iteration=int(meta["iteration"]),

@@ -10,7 +10,9 @@ import uuid
 from collections.abc import Sequence
 from typing import Any
 
-from sb3_icopro.labelers.base import Correction, Labeler, Query
+from gymnasium import spaces
+
+from sb3_icopro.labelers.base import Correction, Labeler, Query, is_continuous
 from sb3_icopro.labelers.store import LabelStore
 from sb3_icopro.web.app import MAX_BODY_BYTES, create_app, new_token
 from sb3_icopro.web.batch import PendingBatch, remove_batch
@@ -54,8 +56,11 @@ class WebLabeler(Labeler):
         makes a random one (keep it out of config files: rl-zoo3 prints and saves hyperparameters)
     :param timeout: seconds a batch waits for answers before the unanswered queries are skipped; ``None`` waits
         for ever
-    :param n_actions: size of the discrete action space; ``None`` takes it from ``action_names`` or the queries
-        (ICoPro tells them; give it when calling :meth:`label` with queries that do not say)
+    :param n_actions: size of the discrete action space; ``None`` takes it from ``action_names``, ``action_space``
+        or the queries (ICoPro tells them; give it when calling :meth:`label` with queries that do not say)
+    :param action_space: the env's action space. Needed for a ``Box`` (continuous actions, one-dimensional and
+        bounded): the page then shows a slider per dimension and step, within its bounds, and ``action_names`` name
+        the dimensions; a ``Discrete`` one sets ``n_actions``
     :param action_names: the name of each action, as the page shows it; ``None`` takes the environment's (Atari's
         action meanings, highway-env's meta-actions, "push left" / "push right" for CartPole), else ``action k``
     :param max_labels: the label budget shown on the page (set it to the model's ``max_labels``); ``None``: none
@@ -80,6 +85,7 @@ class WebLabeler(Labeler):
         action_names: Sequence[str] | None = None,
         max_labels: int | None = None,
         labeler_name: str = "WebLabeler",
+        action_space: spaces.Space | None = None,
         poll_interval: float = 0.5,
         print_url: bool = True,
         max_body_bytes: int = MAX_BODY_BYTES,
@@ -88,6 +94,15 @@ class WebLabeler(Labeler):
             raise ValueError(f"timeout must be None or >= 0 seconds, got {timeout}")
         if n_actions is not None and n_actions < 1:
             raise ValueError(f"n_actions must be >= 1, got {n_actions}")
+        self.box: spaces.Box | None = None
+        if isinstance(action_space, spaces.Box):
+            if len(action_space.shape) != 1 or not action_space.is_bounded():
+                raise ValueError(f"The web page shows a bounded one-dimensional Box action space, not {action_space}")
+            self.box, n_actions = action_space, int(action_space.shape[0])
+        elif isinstance(action_space, spaces.Discrete):
+            n_actions = int(action_space.n)
+        elif action_space is not None:
+            raise ValueError(f"The web page shows Discrete and Box action spaces, not {action_space}")
         if action_names is not None:
             if isinstance(action_names, str) or not all(isinstance(name, str) and name for name in action_names):
                 raise ValueError(f"action_names must be a list of non-empty strings, got {action_names!r}")
@@ -195,6 +210,8 @@ class WebLabeler(Labeler):
 
     # ------------------------------------------------------------------------------------------------ labeling
     def _action_count(self, queries: Sequence[Query]) -> int:
+        if self.box is None and any(is_continuous(query) for query in queries):
+            raise ValueError("These queries hold action vectors (a Box action space): pass action_space=env.action_space")
         if self.n_actions is not None:
             return self.n_actions
         if self.action_names is not None:
@@ -219,7 +236,12 @@ class WebLabeler(Labeler):
         if self._server is None:
             raise LabelingInterrupted("The web labeler is closed")
         batch = PendingBatch.from_queries(
-            queries, self.run_id, self._action_count(queries), self.timeout, action_names=self.action_names
+            queries,
+            self.run_id,
+            self._action_count(queries),
+            self.timeout,
+            action_names=self.action_names,
+            action_space=self.box,
         )
         try:
             batch.save(self.pending_dir)

@@ -23,7 +23,7 @@ import numpy as np
 
 from sb3_icopro.labelers.base import Correction, InvalidCorrectionError, Query, validate_corrections
 from sb3_icopro.labelers.store import LabelStore, LabelStoreConflictError, LabelStoreError, StoredAnswer
-from sb3_icopro.web.batch import BatchFormatError, PendingBatch, action_names_for
+from sb3_icopro.web.batch import BatchFormatError, PendingBatch, action_json, action_names_for
 
 logger = logging.getLogger(__name__)
 
@@ -336,7 +336,7 @@ class LabelingState:
                         "segment_index": int(query.segment_index),
                         "env_index": int(query.env_index),
                         "length": len(query),
-                        "actions": [int(action) for action in query.actions],
+                        "actions": [action_json(action) for action in query.actions],
                         "rewards": [round(float(reward), 4) for reward in query.rewards],
                         "has_frames": batch.has_frames(query),
                         "selection": selection_json(query.selection_name, query.selection_score),
@@ -354,6 +354,7 @@ class LabelingState:
                 "asker_running": batch.pid == os.getpid() or _process_alive(batch.pid),
                 "n_actions": batch.n_actions,
                 "action_names": batch.action_names,
+                "action_space": batch.action_space_json(),
                 "queries": queries,
             }
             return state
@@ -381,12 +382,14 @@ class LabelingState:
             if batch is None or query is None or (batch_id is not None and batch.batch_id != batch_id):
                 return self._submit_to_finished_batch(iteration, segment_index, correction)
             try:
-                validate_corrections([query], [correction], batch.n_actions)
+                validate_corrections([query], [correction], batch.action_space)
             except InvalidCorrectionError as error:
                 raise SubmitError(422, str(error)) from error
-            unchanged = sorted(step for step, action in correction.actions.items() if action == query.actions[step])
+            unchanged = sorted(
+                step for step, action in correction.actions.items() if np.array_equal(action, query.actions[step])
+            )
             if unchanged:
-                names = ", ".join(f"step {step}: {batch.action_name(int(query.actions[step]))}" for step in unchanged)
+                names = ", ".join(f"step {step}: {batch.action_name(query.actions[step])}" for step in unchanged)
                 raise SubmitError(
                     422,
                     f"A correction must differ from the agent's action; the agent already took it ({names}). "
@@ -441,7 +444,7 @@ def selection_json(name: str | None, score: float | None) -> dict[str, Any] | No
 def _answer_json(correction: Correction) -> dict[str, Any]:
     return {
         "answer": answer_kind(correction),
-        "actions": {str(int(step)): int(action) for step, action in sorted(correction.actions.items())},
+        "actions": {str(int(step)): action_json(action) for step, action in sorted(correction.actions.items())},
     }
 
 

@@ -16,7 +16,8 @@
     current: 0,         // index into batch.queries
     frame: 0,
     timer: null,        // animation interval
-    drafts: new Map(),  // segment_index -> {mode: null | "yes" | "no", choices: Map(step -> action)}
+    drafts: new Map(),  // segment_index -> {mode: null | "yes" | "no", choices: Map(step -> action)}; an action is
+                        // an index, or an array of numbers for a Box action space (one slider per dimension)
     historyCount: -1,
     sending: false,
     answeredAt: 0,      // when the last answer was stored (performance.now())
@@ -237,9 +238,27 @@
   }
 
   // --------------------------------------------------------------------------------------------- rendering
+  // A Box action space: {kind: "box", low: [...], high: [...]}; the actions are arrays of numbers.
+  const box = () => {
+    const space = batch() && batch().action_space;
+    return space && space.kind === "box" ? space : null;
+  };
+
   function actionName(action) {
     const names = batch().action_names;
+    if (Array.isArray(action)) return action.map((value, k) => `${names[k] ?? `action ${k}`} ${formatValue(value)}`).join(", ");
     return action >= 0 && action < names.length ? names[action] : `action ${action}`;
+  }
+
+  function formatValue(value) {
+    return Number(value.toPrecision(3)).toString();
+  }
+
+  function sameAction(a, b) {
+    if (Array.isArray(a) || Array.isArray(b)) {
+      return Array.isArray(a) && Array.isArray(b) && a.length === b.length && a.every((value, k) => value === b[k]);
+    }
+    return a === b;
   }
 
   function statusOf(q) {
@@ -306,6 +325,12 @@
       agent.className = "agent";
       agent.textContent = `agent: ${actionName(q.actions[step])}`;
       agent.title = agent.textContent;
+      li.addEventListener("click", (event) => { if (!event.target.closest("select, input, button")) showFrame(step); });
+      if (box()) {
+        li.append(stepText, agent, sliders(q, step));
+        cards.push(li);
+        continue;
+      }
       const select = document.createElement("select");
       select.setAttribute("aria-label", `Correction for step ${step}`);
       // The agent's own action is [keep]: choosing it changes nothing, so it is not offered as a correction.
@@ -324,13 +349,51 @@
         setChoice(step, select.value === "keep" ? null : Number(select.value));
         select.blur();
       });
-      li.addEventListener("click", (event) => { if (event.target !== select) showFrame(step); });
       li.append(stepText, agent, select);
       cards.push(li);
     }
     $("filmstrip").replaceChildren(...cards);
     showFrame(Math.min(ui.frame, q.length - 1));
     renderAnswer();
+  }
+
+  // A Box action space: one slider per dimension, within the space's bounds, starting at the agent's action, and a
+  // [keep] button that puts the agent's action back. Dimensions not moved keep the agent's value exactly.
+  function sliders(q, step) {
+    const space = box();
+    const group = document.createElement("div");
+    group.className = "sliders";
+    space.low.forEach((low, k) => {
+      const high = space.high[k];
+      const label = document.createElement("label");
+      const name = document.createElement("span");
+      name.textContent = batch().action_names[k] ?? `action ${k}`;
+      const input = document.createElement("input");
+      input.type = "range";
+      input.min = String(low);
+      input.max = String(high);
+      input.step = String((high - low) / 200);
+      input.dataset.dim = String(k);
+      input.setAttribute("aria-label", `Step ${step}: ${name.textContent}`);
+      const value = document.createElement("output");
+      input.addEventListener("input", () => {
+        const base = chosenAt(step) ?? q.actions[step];
+        const action = base.slice();
+        action[k] = Number(input.value);
+        setChoice(step, action);
+      });
+      input.addEventListener("change", () => input.blur());
+      label.append(name, input, value);
+      group.append(label);
+    });
+    const keep = document.createElement("button");
+    keep.type = "button";
+    keep.className = "keep";
+    keep.textContent = "[keep]";
+    keep.title = "Keep the agent's action at this step (no correction)";
+    keep.addEventListener("click", () => { keep.blur(); setChoice(step, null); });
+    group.append(keep);
+    return group;
   }
 
   // Why the agent asked about a segment: the query selector that chose it and its score, or a uniform draw.
@@ -352,9 +415,20 @@
     for (const li of $("filmstrip").children) {
       const step = Number(li.dataset.step);
       const chosen = given ? (given[String(step)] ?? null) : (d.choices.has(step) ? d.choices.get(step) : null);
-      const select = li.querySelector("select");
-      select.value = chosen === null ? "keep" : String(chosen);
-      select.disabled = !canAnswer(q);
+      if (box()) {
+        const shown = chosen === null ? q.actions[step] : chosen;
+        for (const input of li.querySelectorAll("input")) {
+          const k = Number(input.dataset.dim);
+          if (document.activeElement !== input) input.value = String(shown[k]);
+          input.disabled = !canAnswer(q);
+          input.nextElementSibling.textContent = formatValue(shown[k]);
+        }
+        li.querySelector("button.keep").disabled = !canAnswer(q) || chosen === null;
+      } else {
+        const select = li.querySelector("select");
+        select.value = chosen === null ? "keep" : String(chosen);
+        select.disabled = !canAnswer(q);
+      }
       li.classList.toggle("corrected", chosen !== null && (given !== null || d.mode !== "no"));
       li.classList.toggle("current", step === ui.frame);
     }
@@ -420,7 +494,9 @@
       const parts = [...d.choices.entries()].sort((x, y) => x[0] - y[0]).map(([s, a]) => `step ${s} → ${actionName(a)}`);
       summary = `${d.choices.size} correction${d.choices.size > 1 ? "s" : ""}: ${parts.join(", ")}.`;
     } else if (d.mode === "yes") {
-      summary = "Pick the better action on the frames to correct (keys 0–9 or ↑ ↓); [keep] leaves the agent's.";
+      summary = box()
+        ? "Move the sliders of the frames to correct to the better action; [keep] puts the agent's back."
+        : "Pick the better action on the frames to correct (keys 0–9 or ↑ ↓); [keep] leaves the agent's.";
     } else {
       summary = "Watch the segment, then answer Yes (and pick corrections) or No.";
     }
@@ -473,8 +549,8 @@
       renderCards();
       return;
     }
-    if (action !== null && (action < 0 || action >= batch().n_actions)) return;
-    if (action === q.actions[step]) {
+    if (action !== null && !Array.isArray(action) && (action < 0 || action >= batch().n_actions)) return;
+    if (action !== null && sameAction(action, q.actions[step])) {
       action = null;  // the agent's own action: no change, so no correction
       showMessage(`Step ${step}: ${actionName(q.actions[step])} is what the agent did, so the step keeps it (no correction).`);
     }
@@ -491,7 +567,7 @@
 
   function cycleChoice(direction) {
     const q = query();
-    if (!q) return;
+    if (!q || box()) return;  // sliders take the arrow keys themselves
     const others = Array.from({ length: batch().n_actions }, (_, k) => k).filter((k) => k !== q.actions[ui.frame]);
     const options = [null, ...others];
     const d = draftOf(q);
@@ -623,6 +699,8 @@
   document.addEventListener("keydown", (event) => {
     if (event.ctrlKey || event.metaKey || event.altKey) return;
     const key = event.key;
+    // A focused slider moves with the arrow, Home, End and Page keys: they are its own, not the page's shortcuts.
+    if (event.target instanceof HTMLInputElement && event.target.type === "range" && /^(Arrow|Home|End|Page)/.test(key)) return;
     if (key === "?" || (key === "Escape" && !$("help").hidden)) {
       toggleHelp();
       event.preventDefault();
@@ -638,7 +716,7 @@
     else if (key === " ") togglePlay();
     else if (key === "ArrowUp") cycleChoice(-1);
     else if (key === "ArrowDown") cycleChoice(1);
-    else if (/^[0-9]$/.test(key)) setChoice(ui.frame, Number(key));
+    else if (/^[0-9]$/.test(key) && !box()) setChoice(ui.frame, Number(key));
     else if (key === "k" || key === "K" || key === "Backspace" || key === "Delete") setChoice(ui.frame, null);
     else if (key === "y" || key === "Y") setMode("yes");
     else if (key === "n" || key === "N") setMode("no");
