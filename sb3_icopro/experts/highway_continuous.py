@@ -89,30 +89,41 @@ class HighwayContinuousExpert(ScriptedExpert):
         return np.asarray(self.tolerance, dtype=np.float64)
 
     def act(self, observation: np.ndarray, info: Mapping[str, Any]) -> np.ndarray:
-        layout = self.planner.layout
+        target_lane, target_speed = self.targets(observation, info)
+        return self.control(observation, target_lane, target_speed)
+
+    def targets(self, observation: np.ndarray, info: Mapping[str, Any]) -> tuple[int, float]:
+        """(target lane index, target speed in m/s): the planner's meta-action, applied to the car's lane and speed."""
         meta = self.planner.act(observation, info)
-        values = layout.decode(observation)
-        y, vx = float(values["y"][0]), float(values["vx"][0])
-        vy = float(values["vy"][0]) if "vy" in values else 0.0
-        heading = float(np.arctan2(values["sin_h"][0], values["cos_h"][0])) if "sin_h" in values else 0.0
-        speed = max(float(np.hypot(vx, vy)), 1e-3)
-
-        lanes = layout.lanes_count
-        lane = current_lane(y, vy, lanes)
-        target_lane = int(np.clip(lane + (meta == LANE_RIGHT) - (meta == LANE_LEFT), 0, lanes - 1))
+        car = self._ego(observation)
+        lane = current_lane(car["y"], car["vy"], self.planner.layout.lanes_count)
+        target_lane = int(np.clip(lane + (meta == LANE_RIGHT) - (meta == LANE_LEFT), 0, self.planner.layout.lanes_count - 1))
         speeds = np.asarray(sorted(self.planner.target_speeds))
-        index = int(np.argmin(np.abs(speeds - speed))) + (meta == FASTER) - (meta == SLOWER)
-        target_speed = float(speeds[int(np.clip(index, 0, len(speeds) - 1))])
+        index = int(np.argmin(np.abs(speeds - car["speed"]))) + (meta == FASTER) - (meta == SLOWER)
+        return target_lane, float(speeds[int(np.clip(index, 0, len(speeds) - 1))])
 
+    def control(self, observation: np.ndarray, target_lane: int, target_speed: float) -> np.ndarray:
+        """(throttle, steering) in [-1, 1] that take the car towards ``target_speed`` (m/s) and the centre of lane
+        ``target_lane``, as highway-env's ``ControlledVehicle`` would steer and accelerate."""
+        car = self._ego(observation)
+        speed = car["speed"]
         acceleration = KP_A * (target_speed - speed)
-        lateral_speed = -KP_LATERAL * (y - LANE_WIDTH * target_lane)
+        lateral_speed = -KP_LATERAL * (car["y"] - LANE_WIDTH * target_lane)
         heading_reference = np.clip(np.arcsin(np.clip(lateral_speed / speed, -1, 1)), -np.pi / 4, np.pi / 4)
-        heading_rate = KP_HEADING * _wrap_to_pi(heading_reference - heading)
+        heading_rate = KP_HEADING * _wrap_to_pi(heading_reference - car["heading"])
         slip = np.arcsin(np.clip(VEHICLE_LENGTH / 2 / speed * heading_rate, -1, 1))
         steering = float(np.arctan(2 * np.tan(slip)))
         return np.array(
             [_normalise(acceleration, self.acceleration_range), _normalise(steering, self.steering_range)], dtype=np.float32
         )
+
+    def _ego(self, observation: np.ndarray) -> dict[str, float]:
+        """The ego car's lateral position y (m), lateral speed vy (m/s), heading (rad) and speed (m/s)."""
+        values = self.planner.layout.decode(observation)
+        vx = float(values["vx"][0])
+        vy = float(values["vy"][0]) if "vy" in values else 0.0
+        heading = float(np.arctan2(values["sin_h"][0], values["cos_h"][0])) if "sin_h" in values else 0.0
+        return {"y": float(values["y"][0]), "vy": vy, "heading": heading, "speed": max(float(np.hypot(vx, vy)), 1e-3)}
 
 
 def _normalise(value: float, bounds: Sequence[float]) -> float:
