@@ -199,3 +199,36 @@ def test_highway_continuous_lane_change_counts_crossed_lanes():
         if terminated:
             break
     assert changes == sum(a != b for a, b in itertools.pairwise(lanes)) >= 1
+
+
+def test_the_continuous_labelers_build_from_yaml_specs():
+    """As a zoo entry's ``labeler`` describes them: the expert, and the noisy one drawing from the env's Box."""
+    import yaml
+
+    from sb3_icopro.zoo.specs import build_from_spec
+
+    specs = yaml.safe_load(
+        """
+        pendulum:
+          class: sb3_icopro.labelers.NoisyLabeler
+          kwargs:
+            base: {class: sb3_icopro.labelers.OracleLabeler, kwargs: {model: {class: sb3_icopro.experts.PendulumExpert}}}
+            random_action_prob: 0.3
+            seed: 0
+            action_space: {class: gymnasium.spaces.Box, kwargs: {low: -2.0, high: 2.0, shape: [1]}}
+        highway:
+          class: sb3_icopro.labelers.OracleLabeler
+          kwargs:
+            model:
+              class: sb3_icopro.experts.HighwayContinuousExpert
+              method: from_config
+              kwargs:
+                config: {class: sb3_icopro.envs.highway.labeler_config, kwargs: {fast: true}}
+        """
+    )
+    pendulum, highway = build_from_spec(specs["pendulum"]), build_from_spec(specs["highway"])
+    assert isinstance(pendulum, NoisyLabeler) and pendulum.action_space == make_pendulum_spin_proxy().action_space
+    (answer,) = pendulum.label([box_query(np.full((10, 1), 2.0), pendulum_segment())])
+    validate_corrections([box_query(np.full((10, 1), 2.0))], [answer], pendulum.action_space)
+    assert isinstance(highway.model, HighwayContinuousExpert)
+    np.testing.assert_array_equal(highway.model.action_tolerance, [0.3, 0.1])
