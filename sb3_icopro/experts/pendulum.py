@@ -27,7 +27,7 @@ class PendulumExpert(ScriptedExpert):
     :param energy_gain: gain of the swing-up law (N m per J per rad/s)
     :param kp: proportional gain of the balance law (N m per rad)
     :param kd: derivative gain of the balance law (N m per rad/s)
-    :param capture_angle: |theta| (rad) under which it balances instead of swinging
+    :param capture_angle: ``|theta|`` (rad) under which it balances instead of swinging
     :param tolerance: torque difference (N m) under which an agent's action counts as the expert's own, when it
         labels (:class:`~sb3_icopro.labelers.OracleLabeler` corrects only larger disagreements)
     """
