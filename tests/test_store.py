@@ -279,6 +279,16 @@ def test_action_vectors_round_trip_exactly_without_pickle(tmp_path):
     assert rows == [("[2]",)]
 
 
+def test_recorded_action_vectors_replay_for_the_same_agent_actions_only(tmp_path):
+    batch = [vector_query(1, segment) for segment in range(len(VECTOR_ANSWERS))]
+    with LabelStore(tmp_path / "labels.sqlite", run_id="r") as store:
+        store.record(batch, VECTOR_ANSWERS, labeler_name="scripted")
+        replayed = RecordedLabeler(store).label(batch)
+        assert replayed == VECTOR_ANSWERS
+        moved = dataclasses.replace(batch[0], actions=batch[0].actions + np.float32(0.5))
+        assert RecordedLabeler(store).label([moved]) == [Correction(skipped=True)]
+
+
 def test_damaged_action_vectors_are_reported_and_salvage_keeps_the_intact_ones(tmp_path):
     path = tmp_path / "labels.sqlite"
     batch = [vector_query(1, segment) for segment in range(len(VECTOR_ANSWERS))]

@@ -6,6 +6,7 @@ from sb3_icopro.labelers.base import (
     Labeler,
     LabelSink,
     Query,
+    is_continuous,
     validate_corrections,
 )
 from sb3_icopro.labelers.callback import LabelerCallback
@@ -46,6 +47,7 @@ __all__ = [
     "StoredAnswer",
     "StoredLabel",
     "algorithm_class",
+    "is_continuous",
     "labels_added_by",
     "load_labels",
     "q_values_of",
