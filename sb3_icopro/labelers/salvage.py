@@ -238,12 +238,13 @@ def _rebuild(
 
     :raises _Damaged: naming what is missing or fails its checksum
     """
-    columns, checksum, selection = values[1:10], values[10], (*values[11:13], None, None)[:2]
-    action_shape = values[13] if len(values) > 13 else None
-    if answer_checksum(columns, *selection, action_shape) != checksum:
+    columns, checksum = values[1:10], values[10]
+    # Rows written before a migration lack the later columns: NULL, as SQLite reads them.
+    selection_name, selection_score, action_shape = (*values[11:14], None, None, None)[:3]
+    if answer_checksum(columns, selection_name, selection_score, action_shape) != checksum:
         raise _Damaged("its row fails its checksum")
     try:
-        answer = decode_answer(columns, *selection, action_shape)
+        answer = decode_answer(columns, selection_name, selection_score, action_shape)
     except ValueError as error:
         raise _Damaged(f"its row does not decode ({error})") from error
     correction = answer.correction
