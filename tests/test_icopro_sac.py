@@ -95,11 +95,11 @@ BOX = spaces.Box(np.array([-2.0, 0.0], np.float32), np.array([2.0, 1.0], np.floa
 @pytest.mark.parametrize(
     ("action", "message"),
     [
-        (np.array([0.5]), "has shape"),
-        (np.array([0.0, np.nan]), "not finite"),
-        (np.array([2.5, 0.5]), "outside the action space's bounds"),
-        (np.array([0.0, -0.1]), r"at \[1\]"),
-        ("left", "not a vector of numbers"),
+        (np.array([0.5]), "action of shape"),
+        (np.array([0.0, np.nan]), "not a finite number"),
+        (np.array([2.5, 0.5]), "element 0 = 2.5 is outside the action space's bounds"),
+        (np.array([0.0, -0.1]), "element 1 = -0.1 is outside"),
+        ("left", "not an array of numbers"),
     ],
 )
 def test_box_corrections_are_checked(action, message):
@@ -115,7 +115,7 @@ def test_valid_box_corrections_and_the_discrete_check_still_hold():
     validate_corrections([discrete], [Correction({0: 1})], action_space=spaces.Discrete(2))
     with pytest.raises(InvalidCorrectionError, match=r"outside the action space \(0..1\)"):
         validate_corrections([discrete], [Correction({0: 2})], action_space=spaces.Discrete(2))
-    with pytest.raises(TypeError, match="n_actions or a Discrete or Box"):
+    with pytest.raises(TypeError, match="takes the action space"):
         validate_corrections([discrete], [Correction({})])
 
 
