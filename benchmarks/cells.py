@@ -215,7 +215,7 @@ def snapshot() -> dict[str, Any]:
         n_actions = int(eval_env.action_space.n)  # type: ignore[attr-defined]
         train_env.close()
         eval_env.close()
-        for algo_name in (*ALGOS, LABELER_AS_POLICY):
+        for algo_name in (*(name for name, algo in ALGOS.items() if algo.runs_on(task_name)), LABELER_AS_POLICY):
             for labeler in LABELERS:
                 cells[f"{task_name}/{algo_name}/{labeler}"] = build_cell(task_name, algo_name, labeler, n_actions)
     return {"seed": SEED, "budget": BUDGET, "tasks": tasks, "cells": cells, "mode_runs": mode_runs()}

@@ -303,10 +303,13 @@ def matrix(
     seeds: list[int],
     log_root: str | None = None,
 ) -> list[RunSpec]:
-    """Every run of the matrix; DQN (no labels) once per task and seed, the labeler's own policy once per labeler."""
+    """Every run of the matrix; DQN (no labels) once per task and seed, the labeler's own policy once per labeler;
+    an algorithm only on the tasks it runs on (:meth:`tasks.Algo.runs_on`)."""
     specs = []
     for task, algo, labeler, budget, seed in itertools.product(tasks, algos, labelers, budgets, seeds):
-        if algo == "dqn" and (labeler != labelers[0] or budget != budgets[0]):
+        if algo != LABELER_AS_POLICY and not ALGOS[algo].runs_on(task):
+            continue
+        if algo != LABELER_AS_POLICY and not ALGOS[algo].uses_labels and (labeler != labelers[0] or budget != budgets[0]):
             continue
         if algo == LABELER_AS_POLICY and budget != budgets[0]:
             continue

@@ -191,18 +191,29 @@ TASKS: dict[str, Task] = {
 @dataclass(frozen=True)
 class Algo:
     """An algorithm of the benchmark: its class, the zoo config it reads (``zoo_configs/<config>.yml``) and the
-    overrides of that config's entry that make it what it is (``policy`` among them replaces the entry's)."""
+    overrides of that config's entry that make it what it is (``policy`` among them replaces the entry's); a variant
+    that only some tasks' observations fit names them in ``only_tasks``."""
 
     cls: type
     config: str
     kwargs: dict[str, Any] = field(default_factory=dict)
     uses_labels: bool = True
+    only_tasks: tuple[str, ...] = ()
+
+    def runs_on(self, task: str) -> bool:
+        """Whether the matrix runs this algorithm on ``task`` (every task unless :attr:`only_tasks` names some)."""
+        return not self.only_tasks or task in self.only_tasks
 
 
 # Query selection (docs/icopro.md, "Query selection"): ``"<name>+uniform"`` keeps a quarter of each iteration's queries
 # uniform, so that the scores pick most segments (7 of 10 on CartPole, 22 of 30 on highway-fast-20k) and no part of
 # the state space goes unqueried for long when the scores are wrong, as they are early on with an untrained network.
 SELECTION_VARIANTS = ("uncertainty", "disagreement", "td_error", "novelty")
+HIGHWAY_TASKS = ("highway-fast", "highway-fast-20k")
+# As a zoo entry would say it (a spec: built by algo_kwargs, and by sb3_icopro.train from -params).
+EGO_ATTENTION_POLICY_KWARGS = {
+    "features_extractor_class": {"class": "sb3_icopro.common.torch_layers.EgoAttentionExtractor", "call": False}
+}
 
 ALGOS: dict[str, Algo] = {
     "icopro": Algo(ICoPro, "icopro"),
@@ -216,6 +227,17 @@ ALGOS: dict[str, Algo] = {
     "icopro-10-queries": Algo(ICoPro, "icopro", {"queries_per_iteration": 10}),
     "icopro-60-queries": Algo(ICoPro, "icopro", {"queries_per_iteration": 60}),
     "icopro-mlp-64": Algo(ICoPro, "icopro", {"policy": "MlpPolicy"}),
+    # The task's network with an ego-attention features extractor over the vehicle rows (highway only): issue 16.
+    **{
+        f"{name}-attention": Algo(
+            cls, config, {**kwargs, "policy_kwargs": EGO_ATTENTION_POLICY_KWARGS}, uses_labels, HIGHWAY_TASKS
+        )
+        for name, (cls, config, kwargs, uses_labels) in {
+            "icopro": (ICoPro, "icopro", {}, True),
+            "labels-only": (ICoPro, "icopro", {"use_td": False}, True),
+            "dqn": (DQN, "dqn", {}, False),
+        }.items()
+    },
     # Corrections get half the label losses' weight, however many "all good" labels there are.
     "icopro-balanced": Algo(ICoPro, "icopro", {"correction_share": 0.5}),
     # ICoPro with the task's settings, its queries chosen by a selector's score (and a uniform share): issue 14.
@@ -278,5 +300,5 @@ def algo_kwargs(task: Task, algo: Algo) -> dict[str, Any]:
     built, with the algorithm's overrides."""
     entry = task.entry(algo.config)
     kwargs = {key: build_from_spec(value) for key, value in entry.items() if key not in NOT_MODEL_KEYS}
-    kwargs.update({key: value for key, value in algo.kwargs.items() if key != "policy"})
+    kwargs.update({key: build_from_spec(value) for key, value in algo.kwargs.items() if key != "policy"})
     return kwargs

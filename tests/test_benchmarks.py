@@ -13,7 +13,7 @@ BENCHMARKS = pathlib.Path(__file__).resolve().parent.parent / "benchmarks"
 sys.path.insert(0, str(BENCHMARKS))
 
 from run import FIELDS  # noqa: E402
-from tasks import ALGORITHM_NAMES  # noqa: E402
+from tasks import ALGORITHM_NAMES, ALGOS  # noqa: E402
 
 
 def run(*args: str) -> str:
@@ -29,7 +29,9 @@ def test_smoke_mode_runs_every_algorithm_and_resumes(tmp_path):
         reader = csv.DictReader(file)
         assert reader.fieldnames == FIELDS
         rows = list(reader)
-    assert {row["algo"] for row in rows} == set(ALGORITHM_NAMES)
+    assert {row["algo"] for row in rows} == {
+        name for name in ALGORITHM_NAMES if name not in ALGOS or ALGOS[name].runs_on("cartpole-zero")
+    }
     assert all(int(row["env_steps"]) > 0 and float(row["wall_seconds"]) >= 0 for row in rows)
     labeled = [row for row in rows if row["algo"] not in ("dqn", "labeler")]
     assert all(int(row["labels_used"]) > 0 for row in labeled)
