@@ -262,6 +262,42 @@ def test_icopro_sac_save_load_keeps_every_label_and_training_continues(tmp_path)
     assert loaded.iteration == 3 and len(labeler.seen) == 4 and len(loaded.labeled_buffer) >= n
 
 
+def test_icopro_sac_records_its_labels_in_a_store_and_another_model_loads_them(tmp_path):
+    """Every answer reaches the store (schema v3: action vectors) before the buffer uses it; ``load_labels`` gives a
+    new ICoProSAC the same float (N, 1) labels."""
+    from sb3_icopro.labelers.store import LabelStore, load_labels
+
+    path = tmp_path / "labels.sqlite"
+    seen_at_record = []
+    with LabelStore(path, run_id="sac") as store:
+        record = store.record
+
+        def record_and_count(queries, corrections, labeler_name):
+            seen_at_record.append((len(model.labeled_buffer), len(store)))
+            record(queries, corrections, labeler_name)
+
+        store.record = record_and_count  # type: ignore[method-assign]
+        model = small_sac(label_store=store)
+        model.learn(400)
+        n = len(model.labeled_buffer)
+        assert n > 0 and len(store) == n
+    # Recorded before use: at each record, the buffer held only the labels already stored (none at the first).
+    assert len(seen_at_record) == 2 and seen_at_record[0] == (0, 0)
+    assert all(buffer == labels for buffer, labels in seen_at_record) and 0 < seen_at_record[1][0] < n
+
+    other = small_sac(labeler=worst_step_labeler())
+    with LabelStore(path) as store:
+        assert load_labels(store, other, run_id="sac") == n
+    ours, theirs = model.labeled_buffer, other.labeled_buffer
+    assert theirs.actions[:n].dtype == ours.actions[:n].dtype and theirs.actions[:n].shape == (n, 1)
+    assert np.issubdtype(theirs.actions.dtype, np.floating)
+    for name in ("observations", "actions", "agent_actions", "is_correction", "iteration", "segment", "step"):
+        assert np.array_equal(getattr(theirs, name)[:n], getattr(ours, name)[:n]), name
+    assert theirs.n_corrections == ours.n_corrections > 0
+    other.learn(200)  # the loaded labels train (their links to the replay buffer are gone)
+    assert other.iteration == 1
+
+
 def test_icopro_sac_with_two_envs():
     env = make_vec_env(GoToTarget, n_envs=2, seed=0)
     model = small_sac(env=env)
