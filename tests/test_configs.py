@@ -52,8 +52,9 @@ def test_copy_writes_the_same_files_and_replaces_only_with_force(tmp_path, capsy
 
 
 def test_an_unknown_algorithm_names_those_with_a_config():
-    with pytest.raises(FileNotFoundError, match=r"No zoo config for 'sac'.*dqfd, dqn, icopro, pvp, rlif.*-conf"):
-        config_path("sac")
+    names = "dqfd, dqn, icopro, icopro_sac, pvp, pvp_td3, rlif, sac"
+    with pytest.raises(FileNotFoundError, match=rf"No zoo config for 'ppo'.*{names}.*-conf"):
+        config_path("ppo")
 
 
 def test_training_without_configs_says_so(tmp_path, monkeypatch):

@@ -336,9 +336,11 @@ def _entries() -> list[tuple[str, str]]:
 
 
 ENTRIES = _entries()
-# dqn.yml configures SB3's own DQN on the proxy reward (no labels); the other files configure corrective algorithms.
+# dqn.yml and sac.yml configure SB3's own DQN and SAC on the proxy reward (no labels); the other files configure
+# corrective algorithms.
+PROXY_ONLY_ALGOS = ("dqn", "sac")
 CORRECTIVE_ENTRIES = [(algo, key) for algo, key in ENTRIES if algo in ALGOS]
-DQN_ENTRIES = [(algo, key) for algo, key in ENTRIES if algo == "dqn"]
+PROXY_ONLY_ENTRIES = [(algo, key) for algo, key in ENTRIES if algo in PROXY_ONLY_ALGOS]
 # "atari" is rl-zoo3's entry for Atari ids without their own; Breakout is a game without one.
 ATARI_FALLBACK_ID = "BreakoutNoFrameskip-v4"
 
@@ -348,7 +350,7 @@ def _load_entry(algo: str, key: str) -> dict:
 
 
 def test_every_registered_algorithm_has_a_config():
-    assert {algo for algo, _ in ENTRIES} == {*ALGOS, "dqn"}
+    assert {algo for algo, _ in ENTRIES} == {*ALGOS, *PROXY_ONLY_ALGOS}
     assert ("icopro", CARTPOLE) in ENTRIES
 
 
@@ -398,15 +400,15 @@ def test_config_entry_instantiates_and_steps(algo, key, tmp_path):
     env.close()
 
 
-@pytest.mark.parametrize(("algo", "key"), DQN_ENTRIES)
-def test_dqn_config_entry_instantiates_and_steps(algo, key, tmp_path):
-    """The proxy-only DQN baseline's entries build SB3's DQN on the same tasks, which report the true reward."""
+@pytest.mark.parametrize(("algo", "key"), PROXY_ONLY_ENTRIES)
+def test_proxy_only_config_entry_instantiates_and_steps(algo, key, tmp_path):
+    """The proxy-only baselines' entries build SB3's DQN (SAC) on the same tasks, which report the true reward."""
     env_id = ATARI_FALLBACK_ID if key == "atari" else key
     atari = rl_zoo3.exp_manager.ExperimentManager.is_atari(env_id)
     overrides = {"buffer_size": 6000} if atari else {}
-    manager = _manager(tmp_path / "run", env_id, algo=algo, config=str(CONFIG_DIR / "dqn.yml"), **overrides)
+    manager = _manager(tmp_path / "run", env_id, algo=algo, config=str(CONFIG_DIR / f"{algo}.yml"), **overrides)
     model, _ = manager.setup_experiment()
-    assert type(model).__name__ == "DQN"
+    assert type(model).__name__ == algo.upper() and not hasattr(model, "labeler")
     if atari:
         assert type(model.replay_buffer) is FrameStackReplayBuffer and model.replay_buffer.n_steps == 20
     env = model.get_env()

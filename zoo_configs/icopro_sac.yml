@@ -18,3 +18,53 @@ Pendulum-v1:
   batch_size: 256
   buffer_size: 20000
   labeled_buffer_size: 2000
+
+# ------------------------------------------------------------------------------------------ the benchmark's tasks
+# benchmarks/tasks.py reads the continuous tasks' settings from these entries (the env, labeler and full-mode steps
+# from this file; pvp_td3.yml and sac.yml hold the same tasks for the baselines). Each trains the network of a cell
+# of the benchmark; `benchmarks/run.py --commands` prints the command of every cell. The labelers' tolerance is left
+# to the expert's own (PendulumExpert 0.25 N m; HighwayContinuousExpert 0.3 throttle, 0.1 steering).
+
+# pendulum-spin: Pendulum-v1 whose proxy pays for angular speed (as sb3_icopro/PendulumSpinProxy-v1: its optimum spins
+# the pendulum, true return about -1600); 10k steps, 1000-step iterations of 10 queries, 500 labels.
+sb3_icopro/BenchmarkPendulumSpin-v1:
+  n_timesteps: 10000
+  policy: MlpPolicy
+  steps_per_iteration: 1000
+  segment_length: 10
+  queries_per_iteration: 10
+  propagation_recent_iterations: 10
+  batch_size: 256
+  buffer_size: 20000
+  labeled_buffer_size: 2000
+  max_labels: 500
+  labeler:
+    class: sb3_icopro.labelers.OracleLabeler
+    kwargs:
+      model: {class: sb3_icopro.experts.PendulumExpert}
+      corrections_per_segment: 1
+
+# highway-continuous: highway-fast-v0 driven with (throttle, steering) and the lane-change proxy (as
+# sb3_icopro/HighwayContinuousProxy-v0); 10k steps, the same iterations and label budget.
+sb3_icopro/BenchmarkHighwayContinuous-v0:
+  env_kwargs:
+    proxy: lane_change
+  n_timesteps: 10000
+  policy: MlpPolicy
+  steps_per_iteration: 1000
+  segment_length: 10
+  queries_per_iteration: 10
+  propagation_recent_iterations: 10
+  batch_size: 256
+  buffer_size: 20000
+  labeled_buffer_size: 2000
+  max_labels: 500
+  labeler: &benchmark_highway_continuous_labeler
+    class: sb3_icopro.labelers.OracleLabeler
+    kwargs:
+      model:
+        class: sb3_icopro.experts.HighwayContinuousExpert
+        method: from_config
+        kwargs:
+          config: {class: sb3_icopro.envs.highway.labeler_config, kwargs: {fast: true}}
+      corrections_per_segment: 1

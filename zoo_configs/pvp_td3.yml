@@ -19,3 +19,50 @@ Pendulum-v1:
   batch_size: 256
   buffer_size: 20000
   labeled_buffer_size: 2000
+
+# ------------------------------------------------------------------------------------------ the benchmark's tasks
+# The continuous tasks of benchmarks/tasks.py (their settings: icopro_sac.yml's entries), with the same iterations,
+# buffers, labeler and label budget; TD3's Gaussian action noise as above.
+sb3_icopro/BenchmarkPendulumSpin-v1:
+  n_timesteps: 10000
+  policy: MlpPolicy
+  noise_type: normal
+  noise_std: 0.3
+  steps_per_iteration: 1000
+  segment_length: 10
+  queries_per_iteration: 10
+  propagation_recent_iterations: 10
+  batch_size: 256
+  buffer_size: 20000
+  labeled_buffer_size: 2000
+  max_labels: 500
+  labeler:
+    class: sb3_icopro.labelers.OracleLabeler
+    kwargs:
+      model: {class: sb3_icopro.experts.PendulumExpert}
+      corrections_per_segment: 1
+
+sb3_icopro/BenchmarkHighwayContinuous-v0:
+  env_kwargs:
+    proxy: lane_change
+  n_timesteps: 10000
+  policy: MlpPolicy
+  noise_type: normal
+  noise_std: 0.3
+  steps_per_iteration: 1000
+  segment_length: 10
+  queries_per_iteration: 10
+  propagation_recent_iterations: 10
+  batch_size: 256
+  buffer_size: 20000
+  labeled_buffer_size: 2000
+  max_labels: 500
+  labeler:
+    class: sb3_icopro.labelers.OracleLabeler
+    kwargs:
+      model:
+        class: sb3_icopro.experts.HighwayContinuousExpert
+        method: from_config
+        kwargs:
+          config: {class: sb3_icopro.envs.highway.labeler_config, kwargs: {fast: true}}
+      corrections_per_segment: 1

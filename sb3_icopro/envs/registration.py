@@ -25,6 +25,8 @@ ENV_IDS: dict[str, tuple[str, dict[str, Any]]] = {
     "sb3_icopro/BenchmarkHighwayFast20k-v0": ("sb3_icopro.envs.highway:make_highway_env", {"fast": True}),
     "sb3_icopro/BenchmarkPong-v4": ("sb3_icopro.envs.atari:make_ale_env", {"game_id": "PongNoFrameskip-v4"}),
     "sb3_icopro/BenchmarkFreeway-v4": ("sb3_icopro.envs.atari:make_ale_env", {"game_id": "FreewayNoFrameskip-v4"}),
+    "sb3_icopro/BenchmarkPendulumSpin-v1": ("sb3_icopro.envs.pendulum:make_pendulum_spin_proxy", {}),
+    "sb3_icopro/BenchmarkHighwayContinuous-v0": ("sb3_icopro.envs.highway:make_highway_continuous_env", {}),
 }
 """id -> (entry point, default kwargs). The highway ids (continuous one included) take ``proxy=<preset>`` (default
 ``"lane_change"``); the
