@@ -103,8 +103,7 @@ def fit_and_score(
 
     task = TASKS[task_name]
     env = task.make_env(seed, True)
-    n_actions = int(env.action_space.n)  # type: ignore[attr-defined]
-    cls, policy, kwargs = model_arguments(RunSpec(task_name, "icopro", "expert", len(actions), seed, "full"), n_actions)
+    cls, policy, kwargs = model_arguments(RunSpec(task_name, "icopro", "expert", len(actions), seed, "full"), env.action_space)
     kwargs.update(labeler=None, queries_per_iteration=0, labeled_buffer_size=max(len(actions), 1), **(overrides or {}))
     model = cls(policy, env, **kwargs)
     model.set_logger(Logger(folder=None, output_formats=[]))  # the finetune phase's figures, read below

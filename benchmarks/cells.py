@@ -156,8 +156,12 @@ def describe_env(venv: VecEnv, steps: int = ROLLOUT_STEPS) -> dict[str, Any]:
     actions = np.random.default_rng(0)
     observations = venv.reset()
     add(observations)
+    space = venv.action_space
     for _ in range(steps):
-        action = actions.integers(venv.action_space.n, size=venv.num_envs)  # type: ignore[attr-defined]
+        if isinstance(space, gym.spaces.Box):
+            action = actions.uniform(space.low, space.high, size=(venv.num_envs, *space.shape)).astype(space.dtype)
+        else:
+            action = actions.integers(space.n, size=venv.num_envs)  # type: ignore[attr-defined]
         observations, rewards, dones, infos = venv.step(action)
         add(observations, rewards, dones, [info[TRUE_REWARD_KEY] for info in infos])
     return {
@@ -171,14 +175,13 @@ def describe_env(venv: VecEnv, steps: int = ROLLOUT_STEPS) -> dict[str, Any]:
     }
 
 
-def build_cell(task_name: str, algo_name: str, labeler: str, n_actions: int) -> dict[str, Any]:
+def build_cell(task_name: str, algo_name: str, labeler: str, action_space: gym.spaces.Space) -> dict[str, Any]:
     """What ``run.run_one`` builds for one run of the cell (seed :data:`SEED`, budget :data:`BUDGET`)."""
-    if algo_name == LABELER_AS_POLICY:
-        epsilon = 0.3 if labeler == "noisy" else 0.0
-        policy = run.EpsilonExpert(TASKS[task_name].make_expert("policy"), n_actions, epsilon, SEED)
-        return {"class": qualified_name(run.EpsilonExpert), "policy": describe(policy)}
     spec = run.RunSpec(task_name, algo_name, labeler, BUDGET, SEED, "full")
-    cls, model_policy, kwargs = run.model_arguments(spec, n_actions)
+    if algo_name == LABELER_AS_POLICY:
+        policy = run.labeler_policy(spec, action_space)
+        return {"class": qualified_name(type(policy)), "policy": describe(policy)}
+    cls, model_policy, kwargs = run.model_arguments(spec, action_space)
     return {"class": qualified_name(cls), "policy": describe(model_policy), "arguments": constructor_arguments(cls, kwargs)}
 
 
@@ -212,12 +215,12 @@ def snapshot() -> dict[str, Any]:
             "eval_every": task.eval_every,
             "eval_episodes": task.eval_episodes,
         }
-        n_actions = int(eval_env.action_space.n)  # type: ignore[attr-defined]
+        action_space = eval_env.action_space
         train_env.close()
         eval_env.close()
         for algo_name in (*(name for name, algo in ALGOS.items() if algo.runs_on(task_name)), LABELER_AS_POLICY):
             for labeler in LABELERS:
-                cells[f"{task_name}/{algo_name}/{labeler}"] = build_cell(task_name, algo_name, labeler, n_actions)
+                cells[f"{task_name}/{algo_name}/{labeler}"] = build_cell(task_name, algo_name, labeler, action_space)
     return {"seed": SEED, "budget": BUDGET, "tasks": tasks, "cells": cells, "mode_runs": mode_runs()}
 
 

@@ -43,7 +43,7 @@ def fit(
         kwargs["finetune_max_epochs"] = epochs
     th.set_num_threads(1)
     env = task.make_env(seed, True)
-    labeler = make_labeler(task, ALGOS["icopro"], "expert", int(env.action_space.n), seed=seed)  # type: ignore[attr-defined]
+    labeler = make_labeler(task, ALGOS["icopro"], "expert", env.action_space, seed=seed)
     model = ICoPro(policy_of(task, ALGOS["icopro"]), env, labeler=labeler, seed=seed, **kwargs)
     start = time.perf_counter()
     model.learn(iterations * kwargs["steps_per_iteration"])

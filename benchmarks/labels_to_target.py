@@ -4,8 +4,9 @@
 
 For each run (task, algorithm, labeler, budget, seed) of the benchmark CSVs, the rows are its evaluations in env-step
 order; the run reaches the target at its first evaluation whose true return is at least ``--fraction`` (0.9) of the
-reference score, and its labels to target are the ``labels_used`` of that row. A run that never reaches it is
-censored: its last ``labels_used`` is a lower bound, shown with ">=".
+reference score (for a negative score, as Pendulum's: the score less a tenth of its size), and its labels to target
+are the ``labels_used`` of that row. A run that never reaches it is censored: its last ``labels_used`` is a lower
+bound, shown with ">=".
 
 The reference score of a (task, labeler) is the mean true return of the CSVs' ``labeler`` rows (the labeler's own
 policy: the expert, with 30% random actions for the noisy labeler), or, without such rows, the expert's mean in
@@ -31,12 +32,12 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import pandas as pd
-from plot import confidence, curves
+from plot import PROXY_ONLY, confidence, curves
 
 RUN_KEY = ["task", "algo", "labeler", "budget", "seed"]
 GROUP_KEY = ["task", "labeler", "budget"]
 LABELER_ALGO = "labeler"
-NOT_TRAINED_ON_LABELS = (LABELER_ALGO, "dqn")
+NOT_TRAINED_ON_LABELS = (LABELER_ALGO, *PROXY_ONLY)
 EXPERT_SCORES = pathlib.Path(__file__).parent / "results" / "expert_scores.json"
 #: Benchmark tasks scored under another task's name in expert_scores.json (the same env and true reward).
 EXPERT_SCORE_TASKS = {"highway-fast-20k": "highway-fast"}
@@ -82,6 +83,12 @@ def reference_scores(frame: pd.DataFrame, experts: dict[str, float], reference: 
     return pd.DataFrame(rows, columns=["task", "labeler", "score", "source"])
 
 
+def target_of(score: float, fraction: float) -> float:
+    """The true return a run must reach: ``fraction`` of ``score``, i.e. ``score`` less ``1 - fraction`` of its size
+    (``score - (1 - fraction) * |score|``), which for a negative score (Pendulum's) lies below it, not above."""
+    return score - (1.0 - fraction) * abs(score)
+
+
 def labels_to_target(frame: pd.DataFrame, scores: pd.DataFrame, fraction: float = 0.9) -> pd.DataFrame:
     """One row per trained run: the target, whether and when (labels, env steps) it was first reached, and the
     final true return and labels used.
@@ -91,7 +98,7 @@ def labels_to_target(frame: pd.DataFrame, scores: pd.DataFrame, fraction: float 
         never reached it (a lower bound)
     """
     trained = frame[~frame["algo"].isin(NOT_TRAINED_ON_LABELS)]
-    targets = {(row.task, row.labeler): fraction * row.score for row in scores.itertuples()}
+    targets = {(row.task, row.labeler): target_of(row.score, fraction) for row in scores.itertuples()}
     rows = []
     for key, run in trained.groupby(RUN_KEY, sort=True):
         run = run.sort_values("env_steps")
@@ -172,10 +179,12 @@ def markdown(table: pd.DataFrame, scores: pd.DataFrame, fraction: float, baselin
     lines = []
     for (task, labeler, budget), rows in table.groupby(GROUP_KEY, sort=True):
         score = scores[(scores["task"] == task) & (scores["labeler"] == labeler)].iloc[0]
+        target = target_of(score["score"], fraction)
+        share = f"{fraction:.0%} of" if score["score"] >= 0 else f"{1 - fraction:.0%} of its size below"
         lines += [
             f"### {task}, {labeler} labeler, budget {budget if budget >= 0 else 'none'}",
             "",
-            f"Target: {fraction:.0%} of {score['score']:.1f} ({score['source']}) = {fraction * score['score']:.1f}.",
+            f"Target: {share} {score['score']:.1f} ({score['source']}) = {target:.1f}.",
             "",
             f"| algorithm | reached | labels to target | labels saved vs {baseline} | final true return | seeds |",
             "|---|---|---|---|---|---|",
@@ -221,7 +230,7 @@ def plot(frame: pd.DataFrame, scores: pd.DataFrame, fraction: float, out: pathli
                 )
             score = scores[(scores["task"] == task) & (scores["labeler"] == labeler)]["score"]
             if len(score) and not math.isnan(float(score.iloc[0])):
-                target = fraction * float(score.iloc[0])
+                target = target_of(float(score.iloc[0]), fraction)
                 axis.axhline(target, color="black", linestyle="--", linewidth=1, label=f"target ({fraction:.0%} of labeler)")
             axis.set_title(f"{labeler} labeler", fontsize=10)
             axis.set_xlabel("labels used")

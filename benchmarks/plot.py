@@ -24,12 +24,15 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
+PROXY_ONLY = ("dqn", "dqn-attention", "sac")
+"""The algorithms that learn from the proxy reward alone (no labeler): named without one."""
+
 
 def load(path: pathlib.Path) -> pd.DataFrame:
     frame = pd.read_csv(path)
     frame["budget"] = frame["budget"].fillna(-1)
     frame["variant"] = np.where(
-        frame["algo"].isin(["dqn"]), frame["algo"], frame["algo"] + " (" + frame["labeler"].astype(str) + ")"
+        frame["algo"].isin(PROXY_ONLY), frame["algo"], frame["algo"] + " (" + frame["labeler"].astype(str) + ")"
     )
     return frame
 
@@ -62,7 +65,7 @@ def plot(frame: pd.DataFrame, out: pathlib.Path, suffix: str = "") -> list[pathl
         for axis, x, label in zip(axes, ["env_steps", "labels_used"], ["env steps", "labels used"], strict=True):
             for (algo, labeler), rows in task_frame.groupby(["algo", "labeler"]):
                 summary = curves(rows, x).sort_values("x")
-                name = algo if algo == "dqn" else f"{algo} ({labeler})"
+                name = algo if algo in PROXY_ONLY else f"{algo} ({labeler})"
                 if algo == "labeler":  # not trained: its score is a level to reach
                     axis.axhline(summary["true_return"].mean(), linestyle=styles[labeler], color="black", label=name)
                     continue

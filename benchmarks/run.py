@@ -43,6 +43,7 @@ from tasks import (
     LABELERS,
     MODES,
     TASKS,
+    action_noise,
     algo_kwargs,
     labeler_spec,
     make_labeler,
@@ -134,6 +135,30 @@ class EpsilonExpert:
         return int(self.expert.act(obs[0], info))
 
 
+class EpsilonBoxExpert:
+    """:class:`EpsilonExpert` for Box actions: the expert's action vector, replaced with probability ``epsilon`` by
+    one drawn uniformly in the box (what ``benchmarks/expert_scores.py`` measures as the noisy labeler's policy)."""
+
+    def __init__(self, expert: Any, space: gym.spaces.Box, epsilon: float, seed: int) -> None:
+        self.expert, self.space, self.epsilon = expert, space, epsilon
+        self.rng = np.random.default_rng(seed)
+
+    def act(self, obs: Any, info: dict[str, Any]) -> np.ndarray:
+        if self.rng.random() < self.epsilon:
+            return self.rng.uniform(self.space.low, self.space.high).astype(self.space.dtype)
+        return np.asarray(self.expert.act(obs[0], info), dtype=self.space.dtype)
+
+
+def labeler_policy(spec: RunSpec, action_space: gym.spaces.Space) -> EpsilonExpert | EpsilonBoxExpert:
+    """The labeler's own policy of a run (:data:`LABELER_AS_POLICY`): its task's expert playing, 30% of its actions
+    random for the ``noisy`` labeler."""
+    expert = TASKS[spec.task].make_expert("policy")
+    epsilon = 0.3 if spec.labeler == "noisy" else 0.0
+    if isinstance(action_space, gym.spaces.Box):
+        return EpsilonBoxExpert(expert, action_space, epsilon, spec.seed)
+    return EpsilonExpert(expert, int(action_space.n), epsilon, spec.seed)  # type: ignore[attr-defined]
+
+
 def evaluate(act: Any, venv: Any, n_episodes: int) -> tuple[float, float, float]:
     """Mean and std of the true return, and mean proxy return, of ``act(obs, info)`` over ``n_episodes``.
 
@@ -160,13 +185,14 @@ def evaluate(act: Any, venv: Any, n_episodes: int) -> tuple[float, float, float]
     return float(np.mean(true_returns)), float(np.std(true_returns)), float(np.mean(proxy_returns))
 
 
-def model_arguments(spec: RunSpec, n_actions: int) -> tuple[type, Any, dict[str, Any]]:
-    """The class, policy and constructor arguments (the env aside) of a trained run: its zoo entry's, the
-    algorithm's overrides, the run's labeler, label budget and seed."""
+def model_arguments(spec: RunSpec, action_space: gym.spaces.Space) -> tuple[type, Any, dict[str, Any]]:
+    """The class, policy and constructor arguments (the env aside) of a trained run on a task whose actions are
+    ``action_space``: its zoo entry's (with rl-zoo3's action noise), the algorithm's overrides, the run's labeler,
+    label budget and seed."""
     task, algo = TASKS[spec.task], ALGOS[spec.algo]
-    kwargs = algo_kwargs(task, algo)
+    kwargs = {**algo_kwargs(task, algo), **action_noise(task, algo, action_space)}
     if algo.uses_labels:
-        labeler = make_labeler(task, algo, spec.labeler, n_actions, seed=spec.seed)
+        labeler = make_labeler(task, algo, spec.labeler, action_space, seed=spec.seed)
         kwargs.update(labeler=labeler, max_labels=spec.budget)
     return algo.cls, policy_of(task, algo), {**kwargs, "seed": spec.seed}
 
@@ -183,7 +209,7 @@ def python_literal(value: Any) -> str:
     return repr(value)
 
 
-def train_command(spec: RunSpec, n_actions: int) -> list[str] | None:
+def train_command(spec: RunSpec, action_space: gym.spaces.Space) -> list[str] | None:
     """The ``python -m sb3_icopro.train`` command line that trains the run's model (``None`` for the labeler's own
     policy, which is not trained): the task's zoo entry, with ``-params`` for what the run changes in it.
 
@@ -204,7 +230,7 @@ def train_command(spec: RunSpec, n_actions: int) -> list[str] | None:
     if algo.uses_labels and spec.budget != entry.get("max_labels"):
         params["max_labels"] = spec.budget
     if algo.uses_labels and spec.labeler != "expert":
-        params["labeler"] = labeler_spec(task, algo, spec.labeler, n_actions, spec.seed)
+        params["labeler"] = labeler_spec(task, algo, spec.labeler, action_space, spec.seed)
     if params:
         command += ["-params", *(f"{key}:{python_literal(value)}" for key, value in params.items())]
     return command
@@ -218,8 +244,8 @@ def run_one(spec: RunSpec) -> list[dict[str, Any]]:
     task = TASKS[spec.task]
     commit = commit_hash()
     eval_env = task.make_env(spec.seed + 10_000, False)
-    assert isinstance(eval_env.action_space, gym.spaces.Discrete), "benchmark tasks have discrete actions"
-    n_actions = int(eval_env.action_space.n)
+    action_space = eval_env.action_space
+    assert isinstance(action_space, gym.spaces.Discrete | gym.spaces.Box), "benchmark tasks have Discrete or Box actions"
     n_episodes, total, every = task.eval_episodes[spec.mode], task.timesteps[spec.mode], task.eval_every[spec.mode]
     rows: list[dict[str, Any]] = []
     start = time.time()
@@ -247,13 +273,12 @@ def run_one(spec: RunSpec) -> list[dict[str, Any]]:
         )
 
     if spec.algo == LABELER_AS_POLICY:
-        epsilon = 0.3 if spec.labeler == "noisy" else 0.0
-        policy = EpsilonExpert(task.make_expert("policy"), n_actions, epsilon, spec.seed)
+        policy = labeler_policy(spec, action_space)
         for env_steps in range(every, total + 1, every):
             row(env_steps, 0, 0, policy.act)
         return rows
 
-    cls, model_policy, kwargs = model_arguments(spec, n_actions)
+    cls, model_policy, kwargs = model_arguments(spec, action_space)
     model = cls(model_policy, task.make_env(spec.seed, True), **kwargs)
     if spec.log_folder is not None:
         # SB3's CSV logger: one row per iteration for ICoPro and its baselines, with the diagnostics/ keys.
@@ -262,8 +287,9 @@ def run_one(spec: RunSpec) -> list[dict[str, Any]]:
         shutil.rmtree(spec.log_folder, ignore_errors=True)  # an unfinished run's logs are made again
         model.set_logger(configure(str(spec.log_folder), ["csv"]))
 
-    def greedy(obs: Any, info: dict[str, Any]) -> int:
-        return int(model.predict(obs, deterministic=True)[0][0])
+    def greedy(obs: Any, info: dict[str, Any]) -> int | np.ndarray:
+        action = model.predict(obs, deterministic=True)[0][0]
+        return action if isinstance(action_space, gym.spaces.Box) else int(action)
 
     def evaluate_model() -> None:
         labels = getattr(model, "n_queried_labels", 0)
@@ -374,13 +400,13 @@ def execute(specs: list[RunSpec], jobs: int, ray_address: str | None) -> Iterato
 
 def print_commands(specs: list[RunSpec]) -> None:
     """Print each run's :func:`train_command`, shell-quoted."""
-    n_actions: dict[str, int] = {}
+    action_spaces: dict[str, gym.spaces.Space] = {}
     for spec in specs:
-        if spec.task not in n_actions:
+        if spec.task not in action_spaces:
             env = TASKS[spec.task].make_env(0, False)
-            n_actions[spec.task] = int(env.action_space.n)  # type: ignore[attr-defined]
+            action_spaces[spec.task] = env.action_space
             env.close()
-        command = train_command(spec, n_actions[spec.task])
+        command = train_command(spec, action_spaces[spec.task])
         if command is None:
             print(f"# {'/'.join(spec.key)}: not trained (the labeler's own policy)")
         else:

@@ -20,16 +20,18 @@ from dataclasses import dataclass, field
 from typing import Any, cast
 
 import gymnasium as gym
+import numpy as np
 import yaml
 from gymnasium.envs.registration import load_env_creator
-from stable_baselines3 import DQN
+from stable_baselines3 import DQN, SAC
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecFrameStack
 from stable_baselines3.dqn.policies import DQNPolicy
 
 import sb3_icopro.envs  # noqa: F401  (registers the task ids)
-from sb3_icopro import PVP, RLIF, DQfD, ICoPro
+from sb3_icopro import PVP, PVPTD3, RLIF, DQfD, ICoPro, ICoProSAC
 from sb3_icopro.common.policies import DUELING_POLICY_ALIASES
 from sb3_icopro.experts import ScriptedExpert
 from sb3_icopro.labelers import Labeler
@@ -40,9 +42,10 @@ ZOO_CONFIGS = pathlib.Path(__file__).resolve().parent.parent / "zoo_configs"
 """The repository's rl-zoo3 configs, ``<algo>.yml``, which hold the tasks' settings."""
 
 # Keys of a zoo entry that describe the env or the run, not the model; the labeler and the label budget are the
-# matrix's labeler and budget dimensions.
+# matrix's labeler and budget dimensions; rl-zoo3's action noise keys become ``action_noise`` (:func:`action_noise`).
 NOT_MODEL_KEYS = frozenset(
     {"n_timesteps", "policy", "env_kwargs", "env_wrapper", "eval_env_wrapper", "frame_stack", "labeler", "max_labels"}
+    | {"noise_type", "noise_std"}
 )
 # rl-zoo3 keys that the benchmark does not reproduce: an entry of a task must not use them.
 UNSUPPORTED_KEYS = frozenset({"n_envs", "normalize", "vec_env_wrapper", "monitor_kwargs", "callback"})
@@ -89,6 +92,10 @@ class Task:
     :param eval_every: env steps between evaluations, per mode
     :param eval_episodes: episodes per evaluation, per mode
     :param cost: what one run costs here, for the docs
+    :param continuous: whether its actions are a Box (for ICoProSAC and the other continuous algorithms), not
+        discrete; an algorithm runs only on tasks of its own kind (:meth:`Algo.runs_on`)
+    :param config: the zoo config whose entry holds the env, the labeler and the full mode's env steps (``icopro``;
+        ``icopro_sac`` for continuous tasks)
     """
 
     name: str
@@ -97,10 +104,12 @@ class Task:
     eval_every: dict[str, int]
     eval_episodes: dict[str, int]
     cost: str = ""
+    continuous: bool = False
+    config: str = "icopro"
 
-    def entry(self, config: str = "icopro") -> dict[str, Any]:
-        """The task's entry in ``zoo_configs/<config>.yml`` (a copy, specs not built)."""
-        return zoo_entry(config, self.env_id)
+    def entry(self, config: str | None = None) -> dict[str, Any]:
+        """The task's entry in ``zoo_configs/<config>.yml`` (a copy, specs not built); by default :attr:`config`'s."""
+        return zoo_entry(config or self.config, self.env_id)
 
     @property
     def timesteps(self) -> dict[str, int]:
@@ -185,24 +194,51 @@ TASKS: dict[str, Task] = {
         eval_episodes={"smoke": 1, "quick": 1, "full": 2, "long": 2},
         cost="FreewayNoFrameskip-v4, SmallAtariCNN on CPU: 35-58 min per ICoPro run, 9-28 min per PVP or DQN run",
     ),
+    # Continuous actions (issue 15): ICoProSAC and its baselines. The proxies mislead: SAC on the Pendulum spin proxy
+    # spins (true return -1583 after 10k steps, against -173 on the true reward: benchmarks/proxy_greedy.py). The
+    # smoke mode's 400 steps are SAC's; ICoPro's runs make their first whole iteration (1,000 steps) and stop.
+    "pendulum-spin": Task(
+        name="pendulum-spin",
+        env_id="sb3_icopro/BenchmarkPendulumSpin-v1",
+        timesteps_other_modes={"smoke": 400, "quick": 4000, "long": 20_000},
+        eval_every={"smoke": 200, "quick": 1000, "full": 1000, "long": 2000},
+        eval_episodes={"smoke": 1, "quick": 5, "full": 10, "long": 10},
+        cost="Pendulum-v1 with the spin proxy, SAC's 256-256 MLP: ~4 min per 10k-step run",
+        continuous=True,
+        config="icopro_sac",
+    ),
+    "highway-continuous": Task(
+        name="highway-continuous",
+        env_id="sb3_icopro/BenchmarkHighwayContinuous-v0",
+        timesteps_other_modes={"smoke": 400, "quick": 4000, "long": 20_000},
+        eval_every={"smoke": 200, "quick": 2000, "full": 2000, "long": 5000},
+        eval_episodes={"smoke": 1, "quick": 5, "full": 5, "long": 10},
+        cost="highway-fast-v0 with (throttle, steering) and the lane-change proxy: ~6-7 min per 10k-step run",
+        continuous=True,
+        config="icopro_sac",
+    ),
 }
+CONTINUOUS_TASKS = tuple(name for name, task in TASKS.items() if task.continuous)
 
 
 @dataclass(frozen=True)
 class Algo:
     """An algorithm of the benchmark: its class, the zoo config it reads (``zoo_configs/<config>.yml``) and the
     overrides of that config's entry that make it what it is (``policy`` among them replaces the entry's); a variant
-    that only some tasks' observations fit names them in ``only_tasks``."""
+    that only some tasks' observations fit names them in ``only_tasks``. ``continuous`` algorithms (Box actions)
+    run on the continuous tasks only, the others on the discrete ones only."""
 
     cls: type
     config: str
     kwargs: dict[str, Any] = field(default_factory=dict)
     uses_labels: bool = True
     only_tasks: tuple[str, ...] = ()
+    continuous: bool = False
 
     def runs_on(self, task: str) -> bool:
-        """Whether the matrix runs this algorithm on ``task`` (every task unless :attr:`only_tasks` names some)."""
-        return not self.only_tasks or task in self.only_tasks
+        """Whether the matrix runs this algorithm on ``task``: one of its kind of actions (:attr:`Task.continuous`),
+        and one of :attr:`only_tasks` where that names some."""
+        return TASKS[task].continuous == self.continuous and (not self.only_tasks or task in self.only_tasks)
 
 
 # Query selection (docs/icopro.md, "Query selection"): ``"<name>+uniform"`` keeps a quarter of each iteration's queries
@@ -251,6 +287,12 @@ ALGOS: dict[str, Algo] = {
     # DQN on the proxy reward: same network, learning rate, batch and replay as the others, with DQN's own
     # exploration schedule (epsilon 0.001 from the start and no labels would leave it no exploration at all).
     "dqn": Algo(DQN, "dqn", uses_labels=False),
+    # Continuous actions (issue 15), on the continuous tasks only: ICoProSAC, its labels-only variant (the margin and
+    # pseudo-label losses without SAC's), PVP on TD3, and SB3's SAC on the proxy reward (no labels).
+    "icopro-sac": Algo(ICoProSAC, "icopro_sac", continuous=True),
+    "labels-only-sac": Algo(ICoProSAC, "icopro_sac", {"use_td": False}, continuous=True),
+    "pvp-td3": Algo(PVPTD3, "pvp_td3", continuous=True),
+    "sac": Algo(SAC, "sac", uses_labels=False, continuous=True),
 }
 # Not trained: the labeler's own policy, evaluated like the others.
 LABELER_AS_POLICY = "labeler"
@@ -260,14 +302,16 @@ ALGORITHM_NAMES = (*ALGOS, LABELER_AS_POLICY)
 LABELERS = ("expert", "noisy", "expert-earliest", "expert-3")
 
 
-def labeler_spec(task: Task, algo: Algo, name: str, n_actions: int, seed: int) -> dict[str, Any]:
+def labeler_spec(task: Task, algo: Algo, name: str, action_space: gym.spaces.Space, seed: int) -> dict[str, Any]:
     """The spec (:mod:`sb3_icopro.zoo.specs`) of the labeler called ``name``, from the labeler of the algorithm's
-    entry (the task's scripted expert, one correction per segment).
+    entry (the task's scripted expert, one correction per segment), for a task whose actions are ``action_space``
+    (Discrete or Box).
 
     ``expert``: the entry's labeler: the scripted expert, correcting the state of largest value gap where the expert
     has values (the reference's rule), else the earliest disagreement; ``noisy``: the same, 30% of corrections
-    random; ``expert-earliest``: the expert correcting the earliest disagreement (sb3-icopro 0.1's rule for scripted
-    experts); ``expert-3``: the expert correcting up to three states per segment (the three largest value gaps).
+    random (uniform over the actions, or in the Box); ``expert-earliest``: the expert correcting the earliest
+    disagreement (sb3-icopro 0.1's rule for scripted experts); ``expert-3``: the expert correcting up to three states
+    per segment (the three largest value gaps).
     """
     if name not in LABELERS:
         raise ValueError(f"Unknown labeler {name!r}: expected one of {LABELERS}")
@@ -277,14 +321,37 @@ def labeler_spec(task: Task, algo: Algo, name: str, n_actions: int, seed: int) -
     if name == "expert-earliest":
         spec["kwargs"]["correct_by"] = "earliest"
     if name == "noisy":
-        noise = {"random_action_prob": 0.3, "n_actions": n_actions, "seed": seed}
+        noise: dict[str, Any] = {"random_action_prob": 0.3}
+        if isinstance(action_space, gym.spaces.Box):
+            noise.update(seed=seed, action_space=box_spec(action_space))
+        else:
+            noise.update(n_actions=int(cast(gym.spaces.Discrete, action_space).n), seed=seed)
         return {"class": "sb3_icopro.labelers.NoisyLabeler", "kwargs": {"base": spec, **noise}}
     return spec
 
 
-def make_labeler(task: Task, algo: Algo, name: str, n_actions: int, seed: int) -> Labeler:
+def box_spec(space: gym.spaces.Box) -> dict[str, Any]:
+    """A spec of ``space`` that :func:`~sb3_icopro.zoo.specs.build_from_spec` builds back (bounds as lists, one
+    value each where the bounds are uniform, as YAML would write them)."""
+    low, high = (bound.item(0) if np.all(bound == bound.flat[0]) else bound.tolist() for bound in (space.low, space.high))
+    return {"class": "gymnasium.spaces.Box", "kwargs": {"low": low, "high": high, "shape": list(space.shape)}}
+
+
+def make_labeler(task: Task, algo: Algo, name: str, action_space: gym.spaces.Space, seed: int) -> Labeler:
     """The labeler called ``name`` (see :func:`labeler_spec`)."""
-    return build_from_spec(labeler_spec(task, algo, name, n_actions, seed))
+    return build_from_spec(labeler_spec(task, algo, name, action_space, seed))
+
+
+def action_noise(task: Task, algo: Algo, action_space: gym.spaces.Space) -> dict[str, Any]:
+    """``{"action_noise": ...}`` as rl-zoo3 builds it from the entry's ``noise_type`` and ``noise_std`` (zero-mean
+    Gaussian noise of that std in every action dimension); ``{}`` for an entry without them."""
+    entry = task.entry(algo.config)
+    if entry.get("noise_type") is None:
+        return {}
+    if entry["noise_type"].strip() != "normal" or not isinstance(action_space, gym.spaces.Box):
+        raise ValueError(f"zoo_configs/{algo.config}.yml:{task.env_id}: the benchmark builds normal noise on Box actions")
+    n = action_space.shape[0]
+    return {"action_noise": NormalActionNoise(mean=np.zeros(n), sigma=entry["noise_std"] * np.ones(n))}
 
 
 def policy_of(task: Task, algo: Algo) -> str | type[DQNPolicy]:

@@ -58,6 +58,25 @@ def test_smoke_mode_runs_every_algorithm_and_resumes(tmp_path):
     assert "| cartpole-zero | icopro (expert) | 2 |" in table  # the diagnostics table, at the last iteration
 
 
+def test_smoke_mode_runs_every_continuous_algorithm(tmp_path):
+    """The continuous task's smoke runs (ICoProSAC, labels only, PVP-TD3, SAC on the proxy, the labeler's policy):
+    SAC's 400 steps, one whole 1,000-step iteration for the others; the labels are action vectors."""
+    out = tmp_path / "smoke.csv"
+    run(str(BENCHMARKS / "run.py"), "--mode", "smoke", "--tasks", "pendulum-spin", "--out", str(out), "--jobs", "2")
+    rows = list(csv.DictReader(out.read_text().splitlines()))
+    assert {row["algo"] for row in rows} == {"icopro-sac", "labels-only-sac", "pvp-td3", "sac", "labeler"}
+    assert {name for name in ALGOS if ALGOS[name].runs_on("pendulum-spin")} == {row["algo"] for row in rows} - {"labeler"}
+    steps = {algo: [row["env_steps"] for row in rows if row["algo"] == algo] for algo in ("icopro-sac", "sac", "labeler")}
+    assert steps == {"icopro-sac": ["1000"], "sac": ["200", "400"], "labeler": ["200", "400"]}
+    labeled = [row for row in rows if row["algo"] in ("icopro-sac", "labels-only-sac", "pvp-td3")]
+    assert all(int(row["labels_used"]) > 0 for row in labeled)
+    assert all(-16.3 * 200 <= float(row["true_return"]) <= 0 for row in rows)  # Pendulum's own reward
+    # The expert balances from where it starts (episode 0 of the evaluation env).
+    assert max(float(row["true_return"]) for row in rows if row["algo"] == "labeler") > -300
+    table = run(str(BENCHMARKS / "plot.py"), str(out), "--out", str(tmp_path / "figures"), "--table")
+    assert "| icopro-sac (expert)" in table and "| sac" in table
+
+
 def test_interrupted_run_is_made_again(tmp_path):
     out = tmp_path / "partial.csv"
     header = ",".join(FIELDS)
@@ -108,8 +127,12 @@ def test_every_task_env_and_labeler_work_together():
         for _ in range(6):
             observations, _, _, infos = env.step(np.array([env.action_space.sample()]))
         actions, _ = expert.predict(observations, infos=infos)
-        actions = np.atleast_1d(actions)
-        assert actions.shape == (1,) and 0 <= int(actions[0]) < env.action_space.n, name
+        if task.continuous:  # one observation may come back as one action, not a batch of one (highway's)
+            actions = actions.reshape(-1, *env.action_space.shape)
+            assert len(actions) == 1 and env.action_space.contains(actions[0]), name
+        else:
+            actions = np.atleast_1d(actions)
+            assert actions.shape == (1,) and 0 <= int(actions[0]) < env.action_space.n, name
         env.close()
 
 
@@ -223,6 +246,14 @@ def test_labels_to_target_on_a_synthetic_csv(tmp_path):
     assert len(list(csv.DictReader((tmp_path / "r.csv").read_text().splitlines()))) == 6
 
 
+def test_labels_to_target_sets_targets_below_negative_scores():
+    """Pendulum's returns are negative: 90% of the expert's -162 is -146, above the expert; the target is below."""
+    import labels_to_target as ltt
+
+    assert ltt.target_of(500.0, 0.9) == 450.0
+    assert ltt.target_of(-162.0, 0.9) == pytest.approx(-178.2)
+
+
 def test_selection_variants_are_icopro_with_a_uniform_share():
     from tasks import ALGOS, SELECTION_VARIANTS
 
@@ -243,8 +274,8 @@ def test_every_cell_builds_what_the_snapshot_says():
     tests/data/benchmark_cells.json`` and say why in the commit. In a process of its own: importing rl-zoo3, as other
     tests do, replaces gymnasium's TimeLimit, which the benchmark's envs never had."""
     snapshot = pathlib.Path(__file__).parent / "data" / "benchmark_cells.json"
-    assert len(json.loads(snapshot.read_text())["cells"]) == 380
-    assert "all 380 cells as in" in run(str(BENCHMARKS / "cells.py"), "--check", str(snapshot))
+    assert len(json.loads(snapshot.read_text())["cells"]) == 444
+    assert "all 444 cells as in" in run(str(BENCHMARKS / "cells.py"), "--check", str(snapshot))
 
 
 # ------------------------------------------------------------------------- the same runs through the command line
@@ -280,6 +311,10 @@ def _zoo_manager(command: list[str], log_folder: pathlib.Path):
     )
     hyperparams, _ = manager.read_hyperparameters()
     model_kwargs, manager.env_wrapper, _, manager.vec_env_wrapper = manager._preprocess_hyperparams(hyperparams)
+    if "noise_type" in model_kwargs:  # TD3's action noise, which rl-zoo3 builds with the env
+        env = manager.create_envs(1, no_log=True)
+        model_kwargs = manager._preprocess_action_noise(model_kwargs, {}, env)
+        env.close()
     return manager, model_kwargs
 
 
@@ -305,7 +340,10 @@ def _rollout(venv) -> str:
     return cells.describe_env(venv.venv if isinstance(venv, VecTransposeImage) else venv)["rollout_sha256"]
 
 
-@pytest.mark.parametrize("task_name", ["cartpole-zero", "highway-fast", "highway-fast-20k", "pong", "freeway"])
+TASK_NAMES = ["cartpole-zero", "highway-fast", "highway-fast-20k", "pong", "freeway", "pendulum-spin", "highway-continuous"]
+
+
+@pytest.mark.parametrize("task_name", TASK_NAMES)
 def test_the_train_command_builds_what_the_benchmark_builds(task_name, tmp_path):
     """For every trained cell of the task, ``run.py --commands``' command line makes rl-zoo3 build the model of the
     benchmark's run (class, policy, every constructor argument, the labeler), for the same env steps, on the same
@@ -315,13 +353,13 @@ def test_the_train_command_builds_what_the_benchmark_builds(task_name, tmp_path)
 
     task = TASKS[task_name]
     env = task.make_env(0, False)
-    n_actions = int(env.action_space.n)
+    action_space = env.action_space
     env.close()
-    for algo_name in ALGOS:
+    for algo_name in (name for name, algo in ALGOS.items() if algo.runs_on(task_name)):
         for labeler in LABELERS:
             spec = harness.RunSpec(task_name, algo_name, labeler, 700, 1, "full")
-            cls, policy, kwargs = harness.model_arguments(spec, n_actions)
-            command = harness.train_command(spec, n_actions)
+            cls, policy, kwargs = harness.model_arguments(spec, action_space)
+            command = harness.train_command(spec, action_space)
             assert command is not None
             manager, zoo_kwargs = _zoo_manager(command, tmp_path)
             zoo_policy = zoo_kwargs.pop("policy")
@@ -331,7 +369,7 @@ def test_the_train_command_builds_what_the_benchmark_builds(task_name, tmp_path)
     for training in (True, False):
         zoo_env = manager.create_envs(1, eval_env=not training, no_log=True)
         assert _rollout(zoo_env) == _rollout(task.make_env(manager.seed, training)), (task_name, training)
-    assert harness.train_command(harness.RunSpec(task_name, "labeler", "expert", 700, 1, "full"), n_actions) is None
+    assert harness.train_command(harness.RunSpec(task_name, "labeler", "expert", 700, 1, "full"), action_space) is None
 
 
 def test_the_train_command_trains_the_benchmarks_network(tmp_path):
@@ -356,7 +394,7 @@ def test_the_train_command_trains_the_benchmarks_network(tmp_path):
     script = (
         "import sys, torch; sys.path.insert(0, sys.argv[1]); torch.set_num_threads(1); import run; "
         "spec = run.RunSpec('cartpole-zero', 'icopro', 'expert', 200, 0, 'smoke'); "
-        "cls, policy, kwargs = run.model_arguments(spec, 2); "
+        "cls, policy, kwargs = run.model_arguments(spec, run.gym.spaces.Discrete(2)); "
         "model = cls(policy, run.TASKS['cartpole-zero'].make_env(0, True), **kwargs); "
         "model.learn(run.TASKS['cartpole-zero'].timesteps['smoke']); model.save(sys.argv[2])"
     )
@@ -401,11 +439,12 @@ def test_the_documented_train_commands_are_those_of_benchmark_runs():
     commands = set()
     for task_name, task in TASKS.items():
         env = task.make_env(0, False)
-        n_actions = int(env.action_space.n)
+        action_space = env.action_space
         env.close()
         budgets = {task.entry()["max_labels"], 500, 1000}
-        for mode, algo, labeler, budget in itertools.product(("full", "long"), ALGOS, LABELERS, budgets):
-            command = harness.train_command(harness.RunSpec(task_name, algo, labeler, budget, 0, mode), n_actions)
+        algos = [name for name, algo in ALGOS.items() if algo.runs_on(task_name)]
+        for mode, algo, labeler, budget in itertools.product(("full", "long"), algos, LABELERS, budgets):
+            command = harness.train_command(harness.RunSpec(task_name, algo, labeler, budget, 0, mode), action_space)
             commands.add(shlex.join(command or []))
     for command in documented:
         assert shlex.join(command) in commands, shlex.join(command)
