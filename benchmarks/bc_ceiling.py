@@ -149,7 +149,9 @@ def fit_and_score(
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--task", default="highway-fast-20k", choices=sorted(TASKS))
+    parser.add_argument(
+        "--task", default="highway-fast-20k", choices=sorted(name for name, task in TASKS.items() if not task.continuous)
+    )
     parser.add_argument("--labels", type=int, nargs="+", default=[1000, 3000, 10000], help="label counts to fit")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--episodes", type=int, default=None, help="evaluation episodes (default: the task's, full mode)")

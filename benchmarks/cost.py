@@ -148,7 +148,9 @@ def measure(
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--task", choices=list(TASKS), default="cartpole-zero")
+    parser.add_argument(
+        "--task", choices=[name for name, task in TASKS.items() if not task.continuous], default="cartpole-zero"
+    )
     parser.add_argument("--iterations", type=int, default=5)
     parser.add_argument("--gradient-steps", type=int, default=200, help="propagation gradient steps per iteration")
     parser.add_argument("--seed", type=int, default=0)

@@ -90,7 +90,9 @@ def fit(
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--task", choices=list(TASKS), default="cartpole-zero")
+    parser.add_argument(
+        "--task", choices=[name for name, task in TASKS.items() if not task.continuous], default="cartpole-zero"
+    )
     parser.add_argument("--iterations", type=int, default=4, help="ICoPro iterations that collect the labels")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--epochs", type=int, default=None, help="finetune epochs of each refit (default: the task's)")
