@@ -138,7 +138,6 @@ def fit_and_score(
     return {
         "labels": len(actions),
         "observations": scale,
-        "overrides": overrides or {},
         **accuracies,
         "finetune_accuracy": round(float(values["train/finetune_accuracy"]), 4),
         "finetune_epochs": int(values["train/finetune_epochs"]),
@@ -190,15 +189,15 @@ def main(argv: list[str] | None = None) -> None:
     from sb3_icopro.zoo.specs import build_from_spec
 
     variants = [("default", {})] if not args.no_default else []
-    for name, text in args.variant:
-        variants.append((name, {key: build_from_spec(value) for key, value in json.loads(text).items()}))
-    for name, overrides in variants:
+    variants += [(name, json.loads(text)) for name, text in args.variant]
+    for name, given in variants:
+        overrides = {key: build_from_spec(value) for key, value in given.items()}  # specs (classes) built
         for scale in args.observations:
             for n in sorted(args.labels):
                 fit = fit_and_score(
                     args.task, args.seed, observations[:n], actions[:n], n_episodes, scale, overrides, held_out
                 )
-                fit = {"variant": name, **fit}
+                fit = {"variant": name, "overrides": given, **fit}
                 print(fit, flush=True)
                 report["fits"].append(fit)
     write_report(report, args.out)
