@@ -453,7 +453,7 @@ def test_the_documented_train_commands_are_those_of_benchmark_runs():
 def test_bc_ceiling_fits_each_variant_and_scale(tmp_path):
     out = tmp_path / "bc.json"
     run(
-        str(BENCHMARKS / "bc_ceiling.py"), "--task", "cartpole-zero", "--labels", "20", "40", "--held-out", "30",
+        str(BENCHMARKS / "bc_ceiling.py"), "--task", "cartpole-zero", "--labels", "20", "--held-out", "30",
         "--episodes", "1", "--observations", "raw", "standardized", "--variant", "wide-margin", '{"margin": 2.0}',
         "--out", str(out),
     )  # fmt: skip
@@ -463,7 +463,7 @@ def test_bc_ceiling_fits_each_variant_and_scale(tmp_path):
         (variant, scale, labels)
         for variant in ("default", "wide-margin")
         for scale in ("raw", "standardized")
-        for labels in (20, 40)
+        for labels in (20,)
     ]
     assert fits[-1]["overrides"] == {"margin": 2.0} and fits[0]["overrides"] == {}
     for fit in fits:

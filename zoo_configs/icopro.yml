@@ -50,6 +50,10 @@ sb3_icopro/HighwayProxy-v0: &highway
     proxy: lane_change
   n_timesteps: 150000
   policy: DuelingMlpPolicy  # the reference's highway network: a 128-128 trunk, 128-unit value and advantage streams
+  # Ego-attention features before that trunk cloned the expert better from the same labels and raised the mean
+  # return of ICoPro (+1.5, 2 seeds of 3) and of DQN (+2.5, every seed) on highway-fast-20k (docs/results.md); to
+  # use them, add:
+  # policy_kwargs: {features_extractor_class: {class: sb3_icopro.common.torch_layers.EgoAttentionExtractor, call: false}}
   steps_per_iteration: 1000
   segment_length: 10
   segment_alignment: end  # the steps before a crash can be queried (docs/results.md, highway-fast 20k)
