@@ -95,6 +95,8 @@ def policies(task: str, env: gym.Env) -> dict[str, Policy]:
             "expert": expert.act,
             f"noisy {NOISE:.0%}": noisy(expert.act, space, NOISE, seed=0),
             baseline[0]: baseline[1],
+            # The floor of a normalised score: (return - random) / (expert - random).
+            "random": noisy(expert.act, space, 1.0, seed=0),
         }
     if task.startswith("highway"):
         expert = HighwayExpert.from_env(env)

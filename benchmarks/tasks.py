@@ -291,6 +291,15 @@ ALGOS: dict[str, Algo] = {
     # pseudo-label losses without SAC's), PVP on TD3, and SB3's SAC on the proxy reward (no labels).
     "icopro-sac": Algo(ICoProSAC, "icopro_sac", continuous=True),
     "labels-only-sac": Algo(ICoProSAC, "icopro_sac", {"use_td": False}, continuous=True),
+    # One gradient step per env step in the propagation phase (SAC's own rate) instead of one pass over the recent
+    # transitions (ICoPro's reference): 1,000 steps an iteration against 4-40.
+    "icopro-sac-sac-steps": Algo(ICoProSAC, "icopro_sac", {"gradient_steps": 1000}, continuous=True),
+    # The actor's label terms measured before its tanh (their gradient does not vanish where the actor saturates).
+    "icopro-sac-unsquashed": Algo(ICoProSAC, "icopro_sac", {"label_loss_space": "unsquashed"}, continuous=True),
+    # SAC's gradient steps, its actor loss scaled as TD3+BC scales its Q term (2.5 / mean |Q|) against the labels'.
+    "icopro-sac-q-normalized": Algo(
+        ICoProSAC, "icopro_sac", {"gradient_steps": 1000, "actor_q_normalization": 2.5}, continuous=True
+    ),
     "pvp-td3": Algo(PVPTD3, "pvp_td3", continuous=True),
     "sac": Algo(SAC, "sac", uses_labels=False, continuous=True),
 }
@@ -299,7 +308,7 @@ LABELER_AS_POLICY = "labeler"
 ALGORITHM_NAMES = (*ALGOS, LABELER_AS_POLICY)
 
 
-LABELERS = ("expert", "noisy", "expert-earliest", "expert-3")
+LABELERS = ("expert", "noisy", "expert-earliest", "expert-3", "expert-all")
 
 
 def labeler_spec(task: Task, algo: Algo, name: str, action_space: gym.spaces.Space, seed: int) -> dict[str, Any]:
@@ -311,13 +320,16 @@ def labeler_spec(task: Task, algo: Algo, name: str, action_space: gym.spaces.Spa
     has values (the reference's rule), else the earliest disagreement; ``noisy``: the same, 30% of corrections
     random (uniform over the actions, or in the Box); ``expert-earliest``: the expert correcting the earliest
     disagreement (sb3-icopro 0.1's rule for scripted experts); ``expert-3``: the expert correcting up to three states
-    per segment (the three largest value gaps).
+    per segment (the three largest value gaps); ``expert-all``: the expert correcting every state of a segment where
+    it disagrees.
     """
     if name not in LABELERS:
         raise ValueError(f"Unknown labeler {name!r}: expected one of {LABELERS}")
     spec = task.entry(algo.config)["labeler"]
     if name == "expert-3":
         spec["kwargs"]["corrections_per_segment"] = 3
+    if name == "expert-all":
+        spec["kwargs"]["corrections_per_segment"] = None
     if name == "expert-earliest":
         spec["kwargs"]["correct_by"] = "earliest"
     if name == "noisy":

@@ -8,7 +8,13 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from sb3_icopro.common.diagnostics import action_label_fit, disagreement_share
-from sb3_icopro.common.losses import action_distance, actor_label_loss, critic_margin_loss, proxy_value_loss
+from sb3_icopro.common.losses import (
+    action_distance,
+    actor_label_loss,
+    critic_margin_loss,
+    proxy_value_loss,
+    unsquashed_label_loss,
+)
 
 
 def test_action_distance_by_hand():
@@ -25,6 +31,29 @@ def test_actor_label_loss_by_hand():
     assert th.isclose(actor_label_loss(actions, labels), th.tensor((0.25 + 5.0) / 2))
     assert th.isclose(actor_label_loss(actions, labels, weights=th.tensor([2.0, 0.0])), th.tensor(2 * 0.25 / 2))
     assert actor_label_loss(labels, labels) == 0
+
+
+def test_unsquashed_label_loss_by_hand():
+    labels = th.tensor([[0.0, 1.0], [float(np.tanh(0.5)), -1.0]])
+    means = th.tensor([[1.0, 0.0], [0.5, -3.0]])
+    # Targets atanh(clip(label, -0.99, 0.99)): (0, 2.6467) and (0.5, -2.6467).
+    bound_target = float(np.arctanh(0.99))
+    first, second = float(1.0 + bound_target**2), float((3.0 - bound_target) ** 2)
+    assert th.isclose(unsquashed_label_loss(means, labels), th.tensor((first + second) / 2), atol=1e-5)
+    assert th.isclose(unsquashed_label_loss(means, labels, weights=th.tensor([0.0, 2.0])), th.tensor(second), atol=1e-5)
+
+
+def test_unsquashed_label_loss_keeps_its_gradient_where_the_actor_saturates():
+    # An actor saturated at the upper bound (mean 6: tanh' = 2.5e-5) that should give -1: the squashed error's
+    # gradient has all but vanished; the unsquashed one pulls with the full distance.
+    means = th.tensor([[6.0]], requires_grad=True)
+    labels = th.tensor([[-1.0]])
+    actor_label_loss(th.tanh(means), labels).backward()
+    assert means.grad is not None
+    squashed_gradient = means.grad.abs().item()
+    means.grad = None
+    unsquashed_label_loss(means, labels).backward()
+    assert squashed_gradient < 1e-3 < 1.0 < means.grad.abs().item()
 
 
 def test_critic_margin_loss_by_hand():

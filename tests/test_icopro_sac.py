@@ -312,11 +312,24 @@ def test_icopro_sac_with_two_envs():
         ({"train_freq": 4}, "steps_per_iteration instead of train_freq"),
         ({"query_selection": "uncertainty"}, "query_selection='uniform'"),
         ({"label_tolerance": 2.0}, "label_tolerance"),
+        ({"label_loss_space": "tanh"}, "label_loss_space"),
+        ({"actor_q_normalization": 0.0}, "actor_q_normalization"),
     ],
 )
 def test_icopro_sac_rejects_what_it_cannot_do(kwargs, message):
     with pytest.raises(ValueError, match=message):
         small_sac(**kwargs)
+
+
+@pytest.mark.parametrize("label_loss_space", ["squashed", "unsquashed"])
+def test_the_actor_loss_options_train_and_log(recording_logger, label_loss_space):
+    logger, writer = recording_logger
+    model = small_sac(label_loss_space=label_loss_space, actor_q_normalization=2.5, gradient_steps=20)
+    model.set_logger(logger)
+    model.learn(400)
+    # The SAC actor term is rescaled by 2.5 / mean |Q| (logged), in every propagation phase.
+    assert len(writer.values("train/actor_q_scale")) == 2 and all(s > 0 for s in writer.values("train/actor_q_scale"))
+    assert writer.values("train/label_action_loss")[-1] >= 0
 
 
 def test_an_invalid_box_correction_stores_nothing():

@@ -93,6 +93,25 @@ def actor_label_loss(actions: th.Tensor, label_actions: th.Tensor, weights: th.T
     return _weighted_mean((actions - label_actions).pow(2).flatten(1).sum(dim=1), weights)
 
 
+def unsquashed_label_loss(
+    mean_actions: th.Tensor, label_actions: th.Tensor, weights: th.Tensor | None = None, bound: float = 0.99
+) -> th.Tensor:
+    """Squared error before the actor's tanh: ``mean_i w_i * ||u(s_i) - atanh(clip(a_i, -bound, bound))||^2``.
+
+    The squashed error of :func:`actor_label_loss` has the gradient ``(tanh(u) - a) * (1 - tanh(u)^2)``, which
+    vanishes where the actor saturates (as SAC on a proxy that pays for extreme actions drives it to); this one
+    does not. Labels are clipped to ``bound`` so that those on the box's bounds have a finite target (``atanh(0.99)``
+    is 2.65: the squashed action then lies within 0.005 of the range of the bound).
+
+    :param mean_actions: (N, action_dim) the actor's Gaussian means, before the tanh
+    :param label_actions: (N, action_dim) the labels, scaled to [-1, 1]
+    :param weights: (N,) weight of each label's term; None: all 1
+    :param bound: where labels are clipped, in (0, 1)
+    """
+    targets = th.atanh(label_actions.clamp(-bound, bound))
+    return _weighted_mean((mean_actions - targets).pow(2).flatten(1).sum(dim=1), weights)
+
+
 def critic_margin_loss(
     q_labels: Sequence[th.Tensor],
     q_rejected: Sequence[th.Tensor],

@@ -16,10 +16,12 @@ from torch.nn import functional as F
 
 from sb3_icopro.common.corrective import PropagationBatch, reject_replaced_keywords
 from sb3_icopro.common.corrective_actor_critic import CorrectiveActorCritic, LabelBatch
-from sb3_icopro.common.losses import action_distance, actor_label_loss, critic_margin_loss
+from sb3_icopro.common.losses import action_distance, actor_label_loss, critic_margin_loss, unsquashed_label_loss
 from sb3_icopro.common.query_selection import QuerySelection
 from sb3_icopro.common.segments import SegmentAlignment
 from sb3_icopro.labelers.base import Labeler, LabelSink
+
+LABEL_LOSS_SPACES = ("squashed", "unsquashed")
 
 
 class ICoProSAC(CorrectiveActorCritic, SAC):
@@ -57,6 +59,14 @@ class ICoProSAC(CorrectiveActorCritic, SAC):
         the label's, for the finetune accuracy and the diagnostics
     :param correction_share: the share of the label losses' weight that goes to corrections (as in ICoPro);
         None: every label weighs the same
+    :param label_loss_space: where the actor's label terms measure the error: ``"squashed"``, on its deterministic
+        action (:func:`~sb3_icopro.common.losses.actor_label_loss`), or ``"unsquashed"``, on its Gaussian mean
+        before the tanh (:func:`~sb3_icopro.common.losses.unsquashed_label_loss`), whose gradient does not vanish
+        where the actor saturates
+    :param actor_q_normalization: None, or alpha: SAC's actor loss is divided by the batch's mean ``|Q(s, pi(s))|``
+        (detached) and multiplied by alpha, as TD3+BC (Fujimoto and Gu, 2021) weighs its Q term against its
+        behaviour-cloning term (alpha 2.5 there), so that the label terms keep their weight however large the
+        proxy's values grow
     :param _init_setup_model: build the networks now
     """
 
@@ -81,6 +91,8 @@ class ICoProSAC(CorrectiveActorCritic, SAC):
         margin: float = 0.5,
         label_tolerance: float = 0.05,
         correction_share: float | None = None,
+        label_loss_space: str = "squashed",
+        actor_q_normalization: float | None = None,
         learning_rate: float | Schedule = 3e-4,
         buffer_size: int = 100_000,
         learning_starts: int = 0,
@@ -174,6 +186,8 @@ class ICoProSAC(CorrectiveActorCritic, SAC):
         self.margin = margin
         self.label_tolerance = label_tolerance
         self.correction_share = correction_share
+        self.label_loss_space = label_loss_space
+        self.actor_q_normalization = actor_q_normalization
         self.n_finetune_updates = 0
         if _init_setup_model:
             self._setup_model()
@@ -189,6 +203,10 @@ class ICoProSAC(CorrectiveActorCritic, SAC):
             raise ValueError(f"margin must be >= 0, got {self.margin}")
         if self.correction_share is not None and not 0.0 <= self.correction_share <= 1.0:
             raise ValueError(f"correction_share must be None or lie in [0, 1], got {self.correction_share}")
+        if self.label_loss_space not in LABEL_LOSS_SPACES:
+            raise ValueError(f"label_loss_space must be one of {LABEL_LOSS_SPACES}, got {self.label_loss_space!r}")
+        if self.actor_q_normalization is not None and self.actor_q_normalization <= 0:
+            raise ValueError(f"actor_q_normalization must be None or > 0, got {self.actor_q_normalization}")
         if not (self.use_td or self.label_weight > 0 or (self.use_pseudo_labels and self.pseudo_label_weight > 0)):
             raise ValueError("The propagation phase has no loss term: enable use_td, label_weight or pseudo-labels")
 
@@ -231,8 +249,8 @@ class ICoProSAC(CorrectiveActorCritic, SAC):
             weight_fitted, weight_total, losses = 0.0, 0.0, []
             for indices in labels.shuffled_batches(self.batch_size):
                 batch = self.label_batch(indices, self.correction_share)
-                actions = self.deterministic_actions(batch.observations)
-                loss = actor_label_loss(actions, batch.label_actions, batch.weights) + self.critic_label_terms(batch)
+                actor_loss, actions = self.actor_label_terms(batch.observations, batch.label_actions, batch.weights)
+                loss = actor_loss + self.critic_label_terms(batch)
                 fitted = (action_distance(actions, batch.label_actions) <= self.label_tolerance).float()
                 weight_fitted += float(fitted.sum() if batch.weights is None else (fitted * batch.weights).sum())
                 weight_total += float(len(indices) if batch.weights is None else batch.weights.sum())
@@ -296,16 +314,19 @@ class ICoProSAC(CorrectiveActorCritic, SAC):
         if critic_terms:
             self.optimizer_step([self.critic.optimizer], th.stack(list(critic_terms.values())).sum())
         if self.use_td:
-            actor_terms["actor_loss"] = (ent_coef * log_prob - self.min_q(observations, actions_pi)).mean()
+            q_values = self.min_q(observations, actions_pi)
+            actor_loss = (ent_coef * log_prob - q_values).mean()
+            if self.actor_q_normalization is not None:
+                q_scale = q_values.abs().mean().detach().clamp(min=1e-6)
+                actor_loss = actor_loss * self.actor_q_normalization / q_scale
+                logs["actor_q_scale"] = q_scale.item()
+            actor_terms["actor_loss"] = actor_loss
         if labels is not None:
-            actions = self.deterministic_actions(labels.observations)
-            actor_terms["label_action_loss"] = self.label_weight * actor_label_loss(
-                actions, labels.label_actions, labels.weights
-            )
+            label_loss, _ = self.actor_label_terms(labels.observations, labels.label_actions, labels.weights)
+            actor_terms["label_action_loss"] = self.label_weight * label_loss
         if pseudo_labels is not None:
-            actor_terms["pseudo_label_action_loss"] = self.pseudo_label_weight * actor_label_loss(
-                self.deterministic_actions(observations), pseudo_labels
-            )
+            pseudo_label_loss, _ = self.actor_label_terms(observations, pseudo_labels)
+            actor_terms["pseudo_label_action_loss"] = self.pseudo_label_weight * pseudo_label_loss
         self.optimizer_step([self.actor.optimizer], th.stack(list(actor_terms.values())).sum())
         if self._n_updates % self.target_update_interval == 0:
             polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
@@ -313,6 +334,23 @@ class ICoProSAC(CorrectiveActorCritic, SAC):
         return {**logs, **{name: value.item() for name, value in {**critic_terms, **actor_terms}.items()}}
 
     # ------------------------------------------------------------------------------------------------- terms
+    def actor_label_terms(
+        self,
+        observations: th.Tensor | dict[str, th.Tensor],
+        label_actions: th.Tensor,
+        weights: th.Tensor | None = None,
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """The actor's loss towards ``label_actions`` (scaled), measured as ``label_loss_space`` says, and its
+        deterministic actions there (scaled, with gradients).
+
+        :return: (loss, actions)
+        """
+        if self.label_loss_space == "unsquashed":
+            mean_actions, _, _ = self.actor.get_action_dist_params(observations)
+            return unsquashed_label_loss(mean_actions, label_actions, weights), th.tanh(mean_actions)
+        actions = self.deterministic_actions(observations)
+        return actor_label_loss(actions, label_actions, weights), actions
+
     def critic_label_terms(self, labels: LabelBatch) -> th.Tensor:
         """The critics' margin loss on labels: Q(s, a^L) >= Q(s, a_agent) + margin * distance(a^L, a_agent), on
         corrections only ("all good" labels have no rejected action)."""
