@@ -294,8 +294,9 @@ ALGOS: dict[str, Algo] = {
     # One gradient step per env step in the propagation phase (SAC's own rate) instead of one pass over the recent
     # transitions (ICoPro's reference): 1,000 steps an iteration against 4-40.
     "icopro-sac-sac-steps": Algo(ICoProSAC, "icopro_sac", {"gradient_steps": 1000}, continuous=True),
-    # The actor's label terms measured before its tanh (their gradient does not vanish where the actor saturates).
-    "icopro-sac-unsquashed": Algo(ICoProSAC, "icopro_sac", {"label_loss_space": "unsquashed"}, continuous=True),
+    # The actor's label terms measured on its squashed action (ICoProSAC's first default; the gradient vanishes where
+    # the actor saturates), against the default "unsquashed", measured before the tanh.
+    "icopro-sac-squashed": Algo(ICoProSAC, "icopro_sac", {"label_loss_space": "squashed"}, continuous=True),
     # SAC's gradient steps, its actor loss scaled as TD3+BC scales its Q term (2.5 / mean |Q|) against the labels'.
     "icopro-sac-q-normalized": Algo(
         ICoProSAC, "icopro_sac", {"gradient_steps": 1000, "actor_q_normalization": 2.5}, continuous=True

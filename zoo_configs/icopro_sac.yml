@@ -26,7 +26,8 @@ Pendulum-v1:
 # to the expert's own (PendulumExpert 0.25 N m; HighwayContinuousExpert 0.3 throttle, 0.1 steering).
 
 # pendulum-spin: Pendulum-v1 whose proxy pays for angular speed (as sb3_icopro/PendulumSpinProxy-v1: its optimum spins
-# the pendulum, true return about -1600); 10k steps, 1000-step iterations of 10 queries, 500 labels.
+# the pendulum, true return about -1600); 10k steps, 1000-step iterations of 10 queries of 10 steps,
+# every disagreement corrected (up to 100 labels an iteration), at most 1,000 labels.
 sb3_icopro/BenchmarkPendulumSpin-v1:
   n_timesteps: 10000
   policy: MlpPolicy
@@ -37,12 +38,12 @@ sb3_icopro/BenchmarkPendulumSpin-v1:
   batch_size: 256
   buffer_size: 20000
   labeled_buffer_size: 2000
-  max_labels: 500
+  max_labels: 1000
   labeler:
     class: sb3_icopro.labelers.OracleLabeler
     kwargs:
       model: {class: sb3_icopro.experts.PendulumExpert}
-      corrections_per_segment: 1
+      corrections_per_segment: null  # every state where the expert disagrees (a person nudges each step)
 
 # highway-continuous: highway-fast-v0 driven with (throttle, steering) and the lane-change proxy (as
 # sb3_icopro/HighwayContinuousProxy-v0); 10k steps, the same iterations and label budget.
@@ -58,7 +59,7 @@ sb3_icopro/BenchmarkHighwayContinuous-v0:
   batch_size: 256
   buffer_size: 20000
   labeled_buffer_size: 2000
-  max_labels: 500
+  max_labels: 1000
   labeler: &benchmark_highway_continuous_labeler
     class: sb3_icopro.labelers.OracleLabeler
     kwargs:
@@ -67,4 +68,4 @@ sb3_icopro/BenchmarkHighwayContinuous-v0:
         method: from_config
         kwargs:
           config: {class: sb3_icopro.envs.highway.labeler_config, kwargs: {fast: true}}
-      corrections_per_segment: 1
+      corrections_per_segment: null  # every state where the expert disagrees (a person nudges each step)

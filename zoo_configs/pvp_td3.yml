@@ -35,12 +35,12 @@ sb3_icopro/BenchmarkPendulumSpin-v1:
   batch_size: 256
   buffer_size: 20000
   labeled_buffer_size: 2000
-  max_labels: 500
+  max_labels: 1000
   labeler:
     class: sb3_icopro.labelers.OracleLabeler
     kwargs:
       model: {class: sb3_icopro.experts.PendulumExpert}
-      corrections_per_segment: 1
+      corrections_per_segment: null  # every state where the expert disagrees (a person nudges each step)
 
 sb3_icopro/BenchmarkHighwayContinuous-v0:
   env_kwargs:
@@ -56,7 +56,7 @@ sb3_icopro/BenchmarkHighwayContinuous-v0:
   batch_size: 256
   buffer_size: 20000
   labeled_buffer_size: 2000
-  max_labels: 500
+  max_labels: 1000
   labeler:
     class: sb3_icopro.labelers.OracleLabeler
     kwargs:
@@ -65,4 +65,4 @@ sb3_icopro/BenchmarkHighwayContinuous-v0:
         method: from_config
         kwargs:
           config: {class: sb3_icopro.envs.highway.labeler_config, kwargs: {fast: true}}
-      corrections_per_segment: 1
+      corrections_per_segment: null  # every state where the expert disagrees (a person nudges each step)

@@ -59,10 +59,11 @@ class ICoProSAC(CorrectiveActorCritic, SAC):
         the label's, for the finetune accuracy and the diagnostics
     :param correction_share: the share of the label losses' weight that goes to corrections (as in ICoPro);
         None: every label weighs the same
-    :param label_loss_space: where the actor's label terms measure the error: ``"squashed"``, on its deterministic
-        action (:func:`~sb3_icopro.common.losses.actor_label_loss`), or ``"unsquashed"``, on its Gaussian mean
-        before the tanh (:func:`~sb3_icopro.common.losses.unsquashed_label_loss`), whose gradient does not vanish
-        where the actor saturates
+    :param label_loss_space: where the actor's label terms measure the error: ``"unsquashed"`` (default), on its
+        Gaussian mean before the tanh (:func:`~sb3_icopro.common.losses.unsquashed_label_loss`), whose gradient does
+        not vanish where the actor saturates, or ``"squashed"``, on its deterministic action
+        (:func:`~sb3_icopro.common.losses.actor_label_loss`), which left a saturated actor fitting 28-40% of its
+        labels on Pendulum (docs/results.md, "Continuous actions")
     :param actor_q_normalization: None, or alpha: SAC's actor loss is divided by the batch's mean ``|Q(s, pi(s))|``
         (detached) and multiplied by alpha, as TD3+BC (Fujimoto and Gu, 2021) weighs its Q term against its
         behaviour-cloning term (alpha 2.5 there), so that the label terms keep their weight however large the
@@ -91,7 +92,7 @@ class ICoProSAC(CorrectiveActorCritic, SAC):
         margin: float = 0.5,
         label_tolerance: float = 0.05,
         correction_share: float | None = None,
-        label_loss_space: str = "squashed",
+        label_loss_space: str = "unsquashed",
         actor_q_normalization: float | None = None,
         learning_rate: float | Schedule = 3e-4,
         buffer_size: int = 100_000,
