@@ -450,6 +450,26 @@ def test_the_documented_train_commands_are_those_of_benchmark_runs():
         assert shlex.join(command) in commands, shlex.join(command)
 
 
+def test_finetune_fit_reports_each_label_loss_per_iteration(tmp_path):
+    out = tmp_path / "fit.json"
+    run(
+        str(BENCHMARKS / "finetune_fit.py"),
+        "--steps",
+        "1000",
+        "--budget",
+        "30",
+        "--finetune-max-epochs",
+        "20",
+        "--out",
+        str(out),
+    )
+    result = json.loads(out.read_text())
+    for space in ("squashed", "unsquashed"):
+        (iteration,) = result[space]
+        assert iteration["env_steps"] == 1000 and iteration["labels"] > 0
+        assert 0.0 <= iteration["finetune_accuracy"] <= 1.0 and 1 <= iteration["finetune_epochs"] <= 20
+
+
 def test_bc_ceiling_fits_each_variant_and_scale(tmp_path):
     out = tmp_path / "bc.json"
     run(

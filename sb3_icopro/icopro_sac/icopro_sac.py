@@ -62,7 +62,7 @@ class ICoProSAC(CorrectiveActorCritic, SAC):
     :param label_loss_space: where the actor's label terms measure the error: ``"unsquashed"`` (default), on its
         Gaussian mean before the tanh (:func:`~sb3_icopro.common.losses.unsquashed_label_loss`), whose gradient does
         not vanish where the actor saturates, or ``"squashed"``, on its deterministic action
-        (:func:`~sb3_icopro.common.losses.actor_label_loss`), which left a saturated actor fitting 28-40% of its
+        (:func:`~sb3_icopro.common.losses.actor_label_loss`), which left a saturated actor fitting 30-56% of its
         labels on Pendulum (docs/results.md, "Continuous actions")
     :param actor_q_normalization: None, or alpha: SAC's actor loss is divided by the batch's mean ``|Q(s, pi(s))|``
         (detached) and multiplied by alpha, as TD3+BC (Fujimoto and Gu, 2021) weighs its Q term against its
