@@ -22,23 +22,37 @@ def run(*args: str) -> str:
     return result.stdout
 
 
-def test_smoke_mode_runs_every_algorithm_and_resumes(tmp_path):
+# The smoke runs that the resume, log and plot checks read; the other algorithms run in one process (no process
+# per run: most of a smoke run's time is a fresh interpreter importing torch) in the test after.
+RESUMED = ("icopro", "dqn", "pvp", "labeler")
+CARTPOLE_ALGORITHMS = {name for name in ALGORITHM_NAMES if name not in ALGOS or ALGOS[name].runs_on("cartpole-zero")}
+
+
+def main_output(module: str, capsys: pytest.CaptureFixture[str], *args: str) -> str:
+    """What ``benchmarks/<module>.py ARGS`` prints, run in this process (for commands that train nothing: no
+    interpreter to start, and no ``torch.set_num_threads`` here)."""
+    import importlib
+
+    capsys.readouterr()
+    importlib.import_module(module).main(list(args))
+    return capsys.readouterr().out
+
+
+def test_smoke_mode_runs_in_parallel_and_resumes(tmp_path, capsys):
     out = tmp_path / "smoke.csv"
-    run(str(BENCHMARKS / "run.py"), "--mode", "smoke", "--out", str(out), "--jobs", "2")
+    run(str(BENCHMARKS / "run.py"), "--mode", "smoke", "--algos", *RESUMED, "--out", str(out), "--jobs", "2")
     with open(out, newline="") as file:
         reader = csv.DictReader(file)
         assert reader.fieldnames == FIELDS
         rows = list(reader)
-    assert {row["algo"] for row in rows} == {
-        name for name in ALGORITHM_NAMES if name not in ALGOS or ALGOS[name].runs_on("cartpole-zero")
-    }
+    assert {row["algo"] for row in rows} == set(RESUMED)
     assert all(int(row["env_steps"]) > 0 and float(row["wall_seconds"]) >= 0 for row in rows)
     labeled = [row for row in rows if row["algo"] not in ("dqn", "labeler")]
-    assert all(int(row["labels_used"]) > 0 for row in labeled)
+    assert labeled and all(int(row["labels_used"]) > 0 for row in labeled)
     assert {row["env_steps"] for row in rows if row["algo"] == "icopro"} == {"500", "1000"}
     # A second call finds every run finished and leaves the results as they were.
     before = out.read_text()
-    assert "0 to run" in run(str(BENCHMARKS / "run.py"), "--mode", "smoke", "--out", str(out))
+    assert "0 to run" in main_output("run", capsys, "--mode", "smoke", "--algos", *RESUMED, "--out", str(out))
     assert out.read_text() == before
 
     # Each trained run leaves its SB3 CSV log, one row per iteration with the diagnostics (DQN: none).
@@ -50,7 +64,7 @@ def test_smoke_mode_runs_every_algorithm_and_resumes(tmp_path):
     assert (tmp_path / "smoke_logs" / "cartpole-zero_dqn_expert_200_0" / "progress.csv").exists()
 
     figures = tmp_path / "figures"
-    table = run(str(BENCHMARKS / "plot.py"), str(out), "--out", str(figures), "--table", "--diagnostics")
+    table = main_output("plot", capsys, str(out), "--out", str(figures), "--table", "--diagnostics")
     assert (figures / "benchmark_cartpole-zero.png").stat().st_size > 10_000
     assert (figures / "diagnostics_cartpole-zero.png").stat().st_size > 10_000
     assert (figures / "greedy_actions_cartpole-zero.png").stat().st_size > 10_000
@@ -58,7 +72,22 @@ def test_smoke_mode_runs_every_algorithm_and_resumes(tmp_path):
     assert "| cartpole-zero | icopro (expert) | 2 |" in table  # the diagnostics table, at the last iteration
 
 
-def test_smoke_mode_runs_every_continuous_algorithm(tmp_path):
+def test_smoke_mode_runs_every_algorithm(tmp_path, capsys):
+    """Every other algorithm of the discrete task (the default ``--algos`` but those of the test above)."""
+    out = tmp_path / "smoke.csv"
+    others = sorted(CARTPOLE_ALGORITHMS - set(RESUMED))
+    assert len(others) > 10
+    run(str(BENCHMARKS / "run.py"), "--mode", "smoke", "--algos", *others, "--out", str(out), "--jobs", "1")
+    rows = list(csv.DictReader(out.read_text().splitlines()))
+    assert {row["algo"] for row in rows} == set(others)
+    assert all(sorted(row["env_steps"] for row in rows if row["algo"] == algo) == ["1000", "500"] for algo in others)
+    assert all(int(row["labels_used"]) > 0 for row in rows if ALGOS[row["algo"]].uses_labels)
+    # With no --algos the smoke matrix is every algorithm (and the labeler's policy) that runs on the task.
+    printed = main_output("run", capsys, "--mode", "smoke", "--commands")
+    assert {line.split("/")[1] for line in printed.splitlines() if line.startswith("# ")} == CARTPOLE_ALGORITHMS
+
+
+def test_smoke_mode_runs_every_continuous_algorithm(tmp_path, capsys):
     """The continuous task's smoke runs (ICoProSAC, labels only, PVP-TD3, SAC on the proxy, the labeler's policy):
     SAC's 400 steps, one whole 1,000-step iteration for the others; the labels are action vectors."""
     out = tmp_path / "smoke.csv"
@@ -73,7 +102,7 @@ def test_smoke_mode_runs_every_continuous_algorithm(tmp_path):
     assert all(-16.3 * 200 <= float(row["true_return"]) <= 0 for row in rows)  # Pendulum's own reward
     # The expert balances from where it starts (episode 0 of the evaluation env).
     assert max(float(row["true_return"]) for row in rows if row["algo"] == "labeler") > -300
-    table = run(str(BENCHMARKS / "plot.py"), str(out), "--out", str(tmp_path / "figures"), "--table")
+    table = main_output("plot", capsys, str(out), "--out", str(tmp_path / "figures"), "--table")
     assert "| icopro-sac (expert)" in table and "| sac" in table
 
 
@@ -83,7 +112,7 @@ def test_interrupted_run_is_made_again(tmp_path):
     # A run that stopped after its first evaluation (the smoke task ends at 1000 steps).
     partial = "cartpole-zero,pvp,expert,200,0,500,10,10,9.5,0.5,0.0,1.0,300.0,abc"
     out.write_text(f"{header}\n{partial}\n")
-    stdout = run(str(BENCHMARKS / "run.py"), "--mode", "smoke", "--algos", "pvp", "--out", str(out))
+    stdout = run(str(BENCHMARKS / "run.py"), "--mode", "smoke", "--algos", "pvp", "--out", str(out), "--jobs", "1")
     assert "1 to run" in stdout
     rows = list(csv.DictReader(out.read_text().splitlines()))
     assert [row["env_steps"] for row in rows] == ["500", "1000"] and rows[0]["commit"] != "abc"
@@ -165,7 +194,7 @@ def test_gpu_script_runs_on_a_cpu_with_a_tiny_budget(tmp_path):
     out = tmp_path / "gpu.json"
     sizes = ["steps_per_iteration=100", "segment_length=10", "queries_per_iteration=2", "propagation_recent_iterations=2"]
     sizes += ["buffer_size=1000", "labeled_buffer_size=500", "learning_starts=50", "icopro.finetune_max_epochs=2"]
-    env = {**os.environ, "GPU_SKIP_SETUP": "1", "PYTHON": sys.executable, "GPU_BUDGET_SECONDS": "4", "GPU_OUT": str(out)}
+    env = {**os.environ, "GPU_SKIP_SETUP": "1", "PYTHON": sys.executable, "GPU_BUDGET_SECONDS": "2", "GPU_OUT": str(out)}
     result = subprocess.run(
         ["bash", str(BENCHMARKS / "gpu.sh"), "--device", "cpu", "--eval-episodes", "1", "--set", *sizes],
         capture_output=True,
@@ -178,7 +207,7 @@ def test_gpu_script_runs_on_a_cpu_with_a_tiny_budget(tmp_path):
     for algo in ("icopro", "dqn"):
         measured = report[algo]
         assert measured["replay_buffer"] == "FrameStackReplayBuffer" and measured["features_extractor"] == "NatureCNN"
-        assert measured["env_steps"] > 0 and measured["env_steps_per_second"] > 0 and measured["training_seconds"] >= 4
+        assert measured["env_steps"] > 0 and measured["env_steps_per_second"] > 0 and measured["training_seconds"] >= 2
         assert len(measured["true_return_greedy"]) == 1 and -21 <= measured["true_return_greedy"][0] <= 21
     assert report["icopro"]["iterations"] >= 1 and report["icopro"]["gradient_steps"] > 0
     assert report["icopro"]["hyperparameters"]["steps_per_iteration"] == 100
@@ -372,7 +401,7 @@ def test_the_train_command_builds_what_the_benchmark_builds(task_name, tmp_path)
     assert harness.train_command(harness.RunSpec(task_name, "labeler", "expert", 700, 1, "full"), action_space) is None
 
 
-def test_the_train_command_trains_the_benchmarks_network(tmp_path):
+def test_the_train_command_trains_the_benchmarks_network(tmp_path, capsys):
     """One cheap cell end to end: ``python -m sb3_icopro.train`` with the command ``run.py --commands`` prints for
     it (cartpole-zero, icopro, expert, smoke mode: 1,000 steps) trains the benchmark's network, bit for bit, and
     collects the same labels."""
@@ -381,7 +410,7 @@ def test_the_train_command_trains_the_benchmarks_network(tmp_path):
 
     from sb3_icopro import ICoPro
 
-    printed = run(str(BENCHMARKS / "run.py"), "--mode", "smoke", "--algos", "icopro", "--commands")
+    printed = main_output("run", capsys, "--mode", "smoke", "--algos", "icopro", "--commands")
     (line,) = [line for line in printed.splitlines() if line.startswith("python -m sb3_icopro.train")]
     assert "--env sb3_icopro/BenchmarkCartPoleZero-v1" in line and "-n 1000" in line and "max_labels:200" in line
     command = line.split()
