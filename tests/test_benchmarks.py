@@ -89,12 +89,15 @@ def test_smoke_mode_runs_every_algorithm(tmp_path, capsys):
 
 def test_smoke_mode_runs_every_continuous_algorithm(tmp_path, capsys):
     """The continuous task's smoke runs (ICoProSAC, labels only, PVP-TD3, SAC on the proxy, the labeler's policy):
-    SAC's 400 steps, one whole 1,000-step iteration for the others; the labels are action vectors."""
+    SAC's 400 steps, one whole 1,000-step iteration for the others; the labels are action vectors. (ICoProSAC's
+    probe variants, ``icopro-sac-*``, differ only in arguments, which the cells snapshot test builds.)"""
     out = tmp_path / "smoke.csv"
-    run(str(BENCHMARKS / "run.py"), "--mode", "smoke", "--tasks", "pendulum-spin", "--out", str(out), "--jobs", "2")
+    algos = ["icopro-sac", "labels-only-sac", "pvp-td3", "sac", "labeler"]
+    run(str(BENCHMARKS / "run.py"), "--mode", "smoke", "--tasks", "pendulum-spin", "--algos", *algos, "--out", str(out))
     rows = list(csv.DictReader(out.read_text().splitlines()))
-    assert {row["algo"] for row in rows} == {"icopro-sac", "labels-only-sac", "pvp-td3", "sac", "labeler"}
-    assert {name for name in ALGOS if ALGOS[name].runs_on("pendulum-spin")} == {row["algo"] for row in rows} - {"labeler"}
+    assert {row["algo"] for row in rows} == set(algos)
+    continuous = {name for name in ALGOS if ALGOS[name].runs_on("pendulum-spin")}
+    assert {name for name in continuous if not name.startswith("icopro-sac-")} == set(algos) - {"labeler"}
     steps = {algo: [row["env_steps"] for row in rows if row["algo"] == algo] for algo in ("icopro-sac", "sac", "labeler")}
     assert steps == {"icopro-sac": ["1000"], "sac": ["200", "400"], "labeler": ["200", "400"]}
     labeled = [row for row in rows if row["algo"] in ("icopro-sac", "labels-only-sac", "pvp-td3")]
