@@ -297,6 +297,9 @@ ALGOS: dict[str, Algo] = {
     # The actor's label terms measured on its squashed action (ICoProSAC's first default; the gradient vanishes where
     # the actor saturates), against the default "unsquashed", measured before the tanh.
     "icopro-sac-squashed": Algo(ICoProSAC, "icopro_sac", {"label_loss_space": "squashed"}, continuous=True),
+    # The entropy coefficient learned from 0.1 instead of SAC's 1.0: with one propagation pass (about 220 updates in a
+    # run) it stays near its initial value, and the states collected and labeled are those of a near-uniform policy.
+    "icopro-sac-ent-0.1": Algo(ICoProSAC, "icopro_sac", {"ent_coef": "auto_0.1"}, continuous=True),
     # SAC's gradient steps, its actor loss scaled as TD3+BC scales its Q term (2.5 / mean |Q|) against the labels'.
     "icopro-sac-q-normalized": Algo(
         ICoProSAC, "icopro_sac", {"gradient_steps": 1000, "actor_q_normalization": 2.5}, continuous=True
