@@ -27,7 +27,10 @@ Pendulum-v1:
 
 # pendulum-spin: Pendulum-v1 whose proxy pays for angular speed (as sb3_icopro/PendulumSpinProxy-v1: its optimum spins
 # the pendulum, true return about -1600); 10k steps, 1000-step iterations of 10 queries of 10 steps,
-# every disagreement corrected (up to 100 labels an iteration), at most 1,000 labels.
+# every disagreement corrected (up to 100 labels an iteration), at most 1,000 labels. SAC's entropy coefficient
+# starts at 1.0 and barely moves in ICoProSAC's ~220 propagation updates a run: ent_coef: auto_0.1 (benchmark variant
+# icopro-sac-ent-0.1) reached the labeler on every seed (docs/results.md, "Continuous actions"); this entry keeps
+# the matrix's setting.
 sb3_icopro/BenchmarkPendulumSpin-v1:
   n_timesteps: 10000
   policy: MlpPolicy
