@@ -10,6 +10,11 @@ greedy policy is then scored on the benchmark's evaluation episodes (``run.evalu
 beside the expert's own score on them. If the network cannot reach the expert's return from many labels on the
 expert's own states, the gap to the expert is the network's (or the observation's), not the corrections'.
 
+On a continuous task (``--task highway-continuous``, ``pendulum-spin``) the network is ICoProSAC's, fitted by its
+finetune phase (the actor's label loss; the critics have no rejected action to rank the label above), and a label
+counts as fitted when the deterministic action lies within the model's ``label_tolerance``; the reports also give
+the mean distance (``action_distance``, a share of the action range) to the expert's action.
+
 ``--observations standardized`` fits and scores the same network on observations standardised as SB3's
 ``VecNormalize`` does (``clip((obs - mean) / sqrt(var + 1e-8), -10, 10)``), with the mean and variance of the fitted
 states, frozen: does the scale of the inputs limit what the network learns from few labels?
@@ -37,7 +42,8 @@ from tasks import TASKS
 
 
 def expert_states(task_name: str, seed: int, n: int) -> tuple[np.ndarray, np.ndarray, float]:
-    """``n`` states of the expert driving the task's training env, its action in each, and its mean true return."""
+    """``n`` states of the expert driving the task's training env, its action in each (integers, or vectors for a
+    continuous task), and its mean true return."""
     from sb3_icopro.envs import TRUE_REWARD_KEY
 
     task = TASKS[task_name]
@@ -48,7 +54,7 @@ def expert_states(task_name: str, seed: int, n: int) -> tuple[np.ndarray, np.nda
     info = venv.unwrapped.reset_infos[0]  # type: ignore[attr-defined]
     episode_return = 0.0
     while len(actions) < n:
-        action = int(expert.act(obs[0], info))
+        action = expert_action(task, expert, obs[0], info)
         observations.append(obs[0].copy())
         actions.append(action)
         obs, _, dones, infos = venv.step(np.array([action]))
@@ -58,7 +64,14 @@ def expert_states(task_name: str, seed: int, n: int) -> tuple[np.ndarray, np.nda
             returns.append(episode_return)
             episode_return = 0.0
     venv.close()
-    return np.stack(observations), np.array(actions, dtype=np.int64), float(np.mean(returns)) if returns else float("nan")
+    dtype = np.float32 if task.continuous else np.int64
+    return np.stack(observations), np.array(actions, dtype=dtype), float(np.mean(returns)) if returns else float("nan")
+
+
+def expert_action(task: Any, expert: Any, observation: np.ndarray, info: dict[str, Any]) -> Any:
+    """The expert's action: an integer, or a float32 vector on a continuous task."""
+    action = expert.act(observation, info)
+    return np.asarray(action, dtype=np.float32) if task.continuous else int(action)
 
 
 OBSERVATION_SCALES = ("raw", "standardized")
@@ -76,12 +89,33 @@ def standardizer(observations: np.ndarray, scale: str) -> Any:
     return lambda obs: np.clip((obs - stats.mean) / np.sqrt(stats.var + 1e-8), -10.0, 10.0).astype(np.float32)
 
 
+def expert_action_summary(actions: np.ndarray) -> dict[str, Any]:
+    """How often the expert took each action, or, for Box actions, their mean and standard deviation."""
+    if actions.dtype.kind == "f":
+        return {
+            "expert_action_mean": actions.astype(np.float64).mean(axis=0).round(4).tolist(),
+            "expert_action_std": actions.astype(np.float64).std(axis=0).round(4).tolist(),
+        }
+    return {"expert_action_counts": np.bincount(actions, minlength=int(actions.max()) + 1).tolist()}
+
+
 HELD_OUT = 2000
 """Expert states after the fitted ones, on which every fit's accuracy is measured (``--held-out``)."""
 
 
-def accuracy_by_action(predicted: np.ndarray, actions: np.ndarray) -> dict[str, float]:
-    """The share of ``actions`` that ``predicted`` gets right, in all (``all``) and per expert action."""
+def accuracy_by_action(predicted: np.ndarray, actions: np.ndarray, model: Any = None) -> dict[str, float]:
+    """The share of ``actions`` that ``predicted`` gets right, in all (``all``) and per expert action; for Box
+    actions, the share within the model's ``label_tolerance`` (as its finetune phase counts a fitted label), and
+    the mean distance (:func:`~sb3_icopro.common.losses.action_distance`) in ``mean_distance``."""
+    if actions.dtype.kind == "f":
+        from sb3_icopro.common.losses import action_distance
+
+        scaled = (th.as_tensor(model.policy.scale_action(a)) for a in (predicted, actions))
+        distances = action_distance(*scaled).numpy()
+        return {
+            "all": round(float(np.mean(distances <= model.label_tolerance)), 4),
+            "mean_distance": round(float(distances.mean()), 4),
+        }
     shares = {"all": round(float(np.mean(predicted == actions)), 4)}
     for action in np.unique(actions):
         shares[str(int(action))] = round(float(np.mean(predicted[actions == action] == action)), 4)
@@ -103,7 +137,8 @@ def fit_and_score(
 
     task = TASKS[task_name]
     env = task.make_env(seed, True)
-    cls, policy, kwargs = model_arguments(RunSpec(task_name, "icopro", "expert", len(actions), seed, "full"), env.action_space)
+    algo = "icopro-sac" if task.continuous else "icopro"
+    cls, policy, kwargs = model_arguments(RunSpec(task_name, algo, "expert", len(actions), seed, "full"), env.action_space)
     kwargs.update(labeler=None, queries_per_iteration=0, labeled_buffer_size=max(len(actions), 1), **(overrides or {}))
     model = cls(policy, env, **kwargs)
     model.set_logger(Logger(folder=None, output_formats=[]))  # the finetune phase's figures, read below
@@ -115,17 +150,18 @@ def fit_and_score(
     values = model.logger.name_to_value
     eval_env = task.make_env(seed + 10_000, False)
 
-    def greedy(obs: Any, info: dict[str, Any]) -> int:
-        return int(model.predict(transform(obs), deterministic=True)[0][0])
+    def greedy(obs: Any, info: dict[str, Any]) -> Any:
+        action = model.predict(transform(obs), deterministic=True)[0][0]
+        return action if task.continuous else int(action)
 
     def predicted(states: np.ndarray) -> np.ndarray:
         return np.asarray(model.predict(transform(states), deterministic=True)[0])
 
-    accuracies = {"train_accuracy": accuracy_by_action(predicted(observations), actions)}
+    accuracies = {"train_accuracy": accuracy_by_action(predicted(observations), actions, model)}
     if held_out is not None:
         held_out_predicted = predicted(held_out[0])
-        accuracies["held_out_accuracy"] = accuracy_by_action(held_out_predicted, held_out[1])
-        expert_values = task.make_expert("labeler").predict_values(held_out[0])
+        accuracies["held_out_accuracy"] = accuracy_by_action(held_out_predicted, held_out[1], model)
+        expert_values = None if task.continuous else task.make_expert("labeler").predict_values(held_out[0])
         if expert_values is not None:
             # The expert's own values say how bad a disagreement is: a gap over half its crash penalty is a
             # predicted crash, where most other disagreements are near ties (IDLE or FASTER on a free road).
@@ -148,9 +184,7 @@ def fit_and_score(
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument(
-        "--task", default="highway-fast-20k", choices=sorted(name for name, task in TASKS.items() if not task.continuous)
-    )
+    parser.add_argument("--task", default="highway-fast-20k", choices=sorted(TASKS))
     parser.add_argument("--labels", type=int, nargs="+", default=[1000, 3000, 10000], help="label counts to fit")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--episodes", type=int, default=None, help="evaluation episodes (default: the task's, full mode)")
@@ -171,8 +205,8 @@ def main(argv: list[str] | None = None) -> None:
     held_out = observations[max(args.labels) :], actions[max(args.labels) :]
     observations, actions = observations[: max(args.labels)], actions[: max(args.labels)]
 
-    def expert_act(obs: Any, info: dict[str, Any]) -> int:
-        return int(expert.act(obs[0], info))
+    def expert_act(obs: Any, info: dict[str, Any]) -> Any:
+        return expert_action(task, expert, obs[0], info)
 
     expert = task.make_expert("policy")
     expert_eval, expert_std, _ = evaluate(expert_act, task.make_env(args.seed + 10_000, False), n_episodes)
@@ -184,7 +218,7 @@ def main(argv: list[str] | None = None) -> None:
         "expert_true_return": round(expert_eval, 3),
         "expert_true_return_std": round(expert_std, 3),
         "expert_return_while_collecting": round(expert_return, 3),
-        "expert_action_counts": np.bincount(actions, minlength=int(actions.max()) + 1).tolist(),
+        **expert_action_summary(actions),
         "fits": [],
     }
     from sb3_icopro.zoo.specs import build_from_spec

@@ -521,3 +521,19 @@ def test_bc_ceiling_fits_each_variant_and_scale(tmp_path):
     for fit in fits:
         assert 0.0 <= fit["held_out_accuracy"]["all"] <= 1.0 and fit["train_accuracy"]["all"] >= 0.9
         assert fit["true_return"] > 0
+
+
+def test_bc_ceiling_fits_box_actions_within_the_label_tolerance(tmp_path):
+    out = tmp_path / "bc.json"
+    run(
+        str(BENCHMARKS / "bc_ceiling.py"), "--task", "pendulum-spin", "--labels", "20", "--held-out", "30",
+        "--episodes", "1", "--out", str(out),
+    )  # fmt: skip
+    report = json.loads(out.read_text())
+    assert len(report["expert_action_mean"]) == len(report["expert_action_std"]) == 1  # Pendulum's one torque
+    (fit,) = report["fits"]
+    assert fit["labels"] == 20 and fit["train_accuracy"]["all"] >= 0.9  # 20 labels are fitted within tolerance
+    for accuracy in (fit["train_accuracy"], fit["held_out_accuracy"]):
+        assert 0.0 <= accuracy["all"] <= 1.0 and 0.0 <= accuracy["mean_distance"] <= 1.0
+    assert "held_out_crash_choices" not in fit  # the continuous expert has no action values
+    assert -2000.0 < fit["true_return"] <= 0.0  # Pendulum's true reward is never positive
