@@ -106,15 +106,19 @@ HELD_OUT = 2000
 def accuracy_by_action(predicted: np.ndarray, actions: np.ndarray, model: Any = None) -> dict[str, float]:
     """The share of ``actions`` that ``predicted`` gets right, in all (``all``) and per expert action; for Box
     actions, the share within the model's ``label_tolerance`` (as its finetune phase counts a fitted label), and
-    the mean distance (:func:`~sb3_icopro.common.losses.action_distance`) in ``mean_distance``."""
+    the mean distance (:func:`~sb3_icopro.common.losses.action_distance`) in ``mean_distance`` and each dimension's
+    in ``mean_distance_per_dimension`` (half the absolute difference of the scaled actions)."""
     if actions.dtype.kind == "f":
         from sb3_icopro.common.losses import action_distance
 
-        scaled = (th.as_tensor(model.policy.scale_action(a)) for a in (predicted, actions))
-        distances = action_distance(*scaled).numpy()
+        scaled = [th.as_tensor(model.policy.scale_action(a)) for a in (predicted, actions)]
+        predicted_scaled, actions_scaled = scaled
+        distances = action_distance(predicted_scaled, actions_scaled).numpy()
+        per_dimension = 0.5 * (predicted_scaled - actions_scaled).abs().flatten(1).mean(dim=0)
         return {
             "all": round(float(np.mean(distances <= model.label_tolerance)), 4),
             "mean_distance": round(float(distances.mean()), 4),
+            "mean_distance_per_dimension": [round(float(d), 4) for d in per_dimension],
         }
     shares = {"all": round(float(np.mean(predicted == actions)), 4)}
     for action in np.unique(actions):

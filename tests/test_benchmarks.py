@@ -535,5 +535,7 @@ def test_bc_ceiling_fits_box_actions_within_the_label_tolerance(tmp_path):
     assert fit["labels"] == 20 and fit["train_accuracy"]["all"] >= 0.9  # 20 labels are fitted within tolerance
     for accuracy in (fit["train_accuracy"], fit["held_out_accuracy"]):
         assert 0.0 <= accuracy["all"] <= 1.0 and 0.0 <= accuracy["mean_distance"] <= 1.0
+        (torque_distance,) = accuracy["mean_distance_per_dimension"]  # one dimension: the same mean as in all
+        assert torque_distance == pytest.approx(accuracy["mean_distance"], abs=2e-4)
     assert "held_out_crash_choices" not in fit  # the continuous expert has no action values
     assert -2000.0 < fit["true_return"] <= 0.0  # Pendulum's true reward is never positive
