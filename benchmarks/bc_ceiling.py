@@ -126,6 +126,18 @@ def accuracy_by_action(predicted: np.ndarray, actions: np.ndarray, model: Any = 
     return shares
 
 
+def with_expert_dimensions(act: Any, task: Any, dimensions: list[int]) -> Any:
+    """``act(obs, info)`` with its Box action's ``dimensions`` replaced by the task's expert's."""
+    expert = task.make_expert("policy")
+
+    def mixed(obs: Any, info: dict[str, Any]) -> np.ndarray:
+        action = np.array(act(obs, info), dtype=np.float32)
+        action[dimensions] = expert_action(task, expert, obs[0], info)[dimensions]
+        return action
+
+    return mixed
+
+
 def fit_and_score(
     task_name: str,
     seed: int,
@@ -135,8 +147,14 @@ def fit_and_score(
     scale: str = "raw",
     overrides: dict[str, Any] | None = None,
     held_out: tuple[np.ndarray, np.ndarray] | None = None,
+    expert_dimensions: tuple[tuple[int, ...], ...] = (),
 ) -> dict[str, Any]:
-    """A fresh ICoPro network of the task fitted to the labels by the finetune phase, scored on the true return."""
+    """A fresh ICoPro network of the task fitted to the labels by the finetune phase, scored on the true return.
+
+    :param expert_dimensions: for Box actions, sets of action dimensions to score again with the expert's own
+        action in them and the fit's in the others (``true_return_expert_<dims>``): which dimension's cloning error
+        costs the return
+    """
     from stable_baselines3.common.logger import Logger
 
     task = TASKS[task_name]
@@ -174,6 +192,11 @@ def fit_and_score(
             accuracies["held_out_value_gap"] = round(float(gap.mean()), 4)
             accuracies["held_out_crash_choices"] = round(float(np.mean(gap > penalty / 2)), 4)
     true_return, true_std, _ = evaluate(greedy, eval_env, n_episodes)
+    mixed: dict[str, float] = {}
+    for dimensions in expert_dimensions:
+        policy = with_expert_dimensions(greedy, task, list(dimensions))
+        key = "true_return_expert_" + "_".join(str(d) for d in dimensions)
+        mixed[key] = round(evaluate(policy, task.make_env(seed + 10_000, False), n_episodes)[0], 3)
     return {
         "labels": len(actions),
         "observations": scale,
@@ -183,6 +206,7 @@ def fit_and_score(
         "fit_seconds": round(fit_seconds, 1),
         "true_return": round(true_return, 3),
         "true_return_std": round(true_std, 3),
+        **mixed,
     }
 
 
@@ -200,8 +224,16 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--no-default", action="store_true", help="fit only the --variant settings")
     parser.add_argument("--held-out", type=int, default=HELD_OUT, help="expert states to measure accuracy on")
+    parser.add_argument(
+        "--expert-dimensions",
+        nargs="+",
+        default=[],
+        metavar="DIMS",
+        help="Box actions: also score each fit with the expert's action in these dimensions (e.g. 0 1 0,1)",
+    )
     parser.add_argument("--out", type=pathlib.Path, default=None)
     args = parser.parse_args(argv)
+    expert_dimensions = tuple(tuple(int(d) for d in text.split(",")) for text in args.expert_dimensions)
     th.set_num_threads(1)
     task = TASKS[args.task]
     n_episodes = args.episodes or task.eval_episodes["full"]
@@ -234,7 +266,15 @@ def main(argv: list[str] | None = None) -> None:
         for scale in args.observations:
             for n in sorted(args.labels):
                 fit = fit_and_score(
-                    args.task, args.seed, observations[:n], actions[:n], n_episodes, scale, overrides, held_out
+                    args.task,
+                    args.seed,
+                    observations[:n],
+                    actions[:n],
+                    n_episodes,
+                    scale,
+                    overrides,
+                    held_out,
+                    expert_dimensions,
                 )
                 fit = {"variant": name, "overrides": given, **fit}
                 print(fit, flush=True)

@@ -527,7 +527,7 @@ def test_bc_ceiling_fits_box_actions_within_the_label_tolerance(tmp_path):
     out = tmp_path / "bc.json"
     run(
         str(BENCHMARKS / "bc_ceiling.py"), "--task", "pendulum-spin", "--labels", "20", "--held-out", "30",
-        "--episodes", "1", "--out", str(out),
+        "--episodes", "1", "--expert-dimensions", "0", "--out", str(out),
     )  # fmt: skip
     report = json.loads(out.read_text())
     assert len(report["expert_action_mean"]) == len(report["expert_action_std"]) == 1  # Pendulum's one torque
@@ -539,3 +539,5 @@ def test_bc_ceiling_fits_box_actions_within_the_label_tolerance(tmp_path):
         assert torque_distance == pytest.approx(accuracy["mean_distance"], abs=2e-4)
     assert "held_out_crash_choices" not in fit  # the continuous expert has no action values
     assert -2000.0 < fit["true_return"] <= 0.0  # Pendulum's true reward is never positive
+    # the expert's torque in the fit's one dimension: the expert itself, the report's expert_true_return
+    assert fit["true_return_expert_0"] == pytest.approx(report["expert_true_return"], abs=1e-3)
