@@ -232,3 +232,26 @@ def test_the_continuous_labelers_build_from_yaml_specs():
     validate_corrections([box_query(np.full((10, 1), 2.0))], [answer], pendulum.action_space)
     assert isinstance(highway.model, HighwayContinuousExpert)
     np.testing.assert_array_equal(highway.model.action_tolerance, [0.3, 0.1])
+
+
+def test_highway_continuous_lane_offsets_are_the_ego_lane_coordinates_and_leave_the_expert_unchanged():
+    plain, offsets = make_highway_continuous_env(), make_highway_continuous_env(lane_offsets=True)
+    assert offsets.observation_space.shape == (45,)  # 5 vehicles x 9 features
+    expert = HighwayContinuousExpert.from_config(labeler_config(fast=True))
+    expert_offsets = HighwayContinuousExpert.from_config(labeler_config(fast=True, lane_offsets=True))
+    obs, info = plain.reset(seed=1)
+    obs_offsets, info_offsets = offsets.reset(seed=1)
+    largest_offset = 0.0
+    for step in range(12):  # the expert's action with a push to one side for 3 steps, so the car leaves the centre
+        rows = obs_offsets.reshape(5, 9)
+        largest_offset = max(largest_offset, abs(float(rows[0, 7])))
+        np.testing.assert_allclose(rows[:, :7].ravel(), obs, atol=1e-6)  # the same 7 features first
+        vehicle = offsets.unwrapped.vehicle
+        _, lateral = vehicle.lane.local_coordinates(vehicle.position)
+        assert rows[0, 7] == pytest.approx(lateral, abs=1e-5)  # lat_off, in metres
+        action = expert.act(obs, info)
+        np.testing.assert_allclose(expert_offsets.act(obs_offsets, info_offsets), action, atol=1e-6)
+        action = action + np.array([0.0, 0.1 if step < 3 else 0.0], np.float32)
+        obs, *_, info = plain.step(action)
+        obs_offsets, *_, info_offsets = offsets.step(action)
+    assert largest_offset > 0.1  # metres: the push moved it off the centre line, and lat_off followed

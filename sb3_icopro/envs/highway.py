@@ -37,6 +37,9 @@ _OBSERVATION = {
     "features": ["presence", "x", "y", "vx", "vy", "cos_h", "sin_h"],
     "absolute": False,
 }
+LANE_OFFSET_FEATURES = ("lat_off", "ang_off")
+"""highway-env's Kinematics features relative to a vehicle's own lane: lateral offset from its centre (m) and heading
+relative to its direction (rad), not normalised."""
 _ACTION = {"type": "DiscreteMetaAction", "target_speeds": np.linspace(19, 30, 12).tolist()}
 
 REFERENCE_CONFIG: dict[str, Any] = {
@@ -277,6 +280,7 @@ def make_highway_continuous_env(
     true_reward: str | LinearReward = TRUE_REWARD_PRESET,
     config: dict[str, Any] | None = None,
     render_mode: str | None = None,
+    lane_offsets: bool = False,
 ) -> gym.Env:
     """highway-fast-v0 driven with continuous (throttle, steering) actions (:data:`CONTINUOUS_CONFIG`), whose agent
     sees a proxy reward; the true reward stays in ``info["true_reward"]``.
@@ -289,16 +293,30 @@ def make_highway_continuous_env(
     :param true_reward: the reward the agent is judged on
     :param config: highway-env config entries that override :data:`CONTINUOUS_CONFIG`
     :param render_mode: highway-env's render mode
+    :param lane_offsets: each vehicle's row also has :data:`LANE_OFFSET_FEATURES` (5 x 9 floats): its lateral
+        offset from its lane's centre (m) and its heading relative to the lane (rad), which lane keeping steers by;
+        from the other features the steering is a different function of ``y`` in each lane
     """
     import highway_env  # noqa: F401  (registers highway-fast-v0)
 
-    env = gym.make("highway-fast-v0", config={**CONTINUOUS_CONFIG, **(config or {})}, render_mode=render_mode)
+    base_config = {**CONTINUOUS_CONFIG, "observation": observation_config(lane_offsets)}
+    env = gym.make("highway-fast-v0", config={**base_config, **(config or {})}, render_mode=render_mode)
     env = HighwayRewardWrapper(env, true_reward)
     env = ProxyRewardWrapper(env, FeatureProxy(proxy))
     return gym.wrappers.FlattenObservation(env)
 
 
-def labeler_config(fast: bool = False, reward: str | LinearReward = TRUE_REWARD_PRESET) -> dict[str, Any]:
+def observation_config(lane_offsets: bool = False) -> dict[str, Any]:
+    """The Kinematics observation of every highway env here, with :data:`LANE_OFFSET_FEATURES` last in each row if
+    ``lane_offsets``."""
+    if not lane_offsets:
+        return _OBSERVATION
+    return {**_OBSERVATION, "features": [*_OBSERVATION["features"], *LANE_OFFSET_FEATURES]}
+
+
+def labeler_config(
+    fast: bool = False, reward: str | LinearReward = TRUE_REWARD_PRESET, lane_offsets: bool = False
+) -> dict[str, Any]:
     """The full highway-env config of :func:`make_highway_env`'s env, with ``reward``'s weights under highway-env's
     names (``collision_reward``, ``right_lane_reward``, ``high_speed_reward``, ``lane_change_reward``,
     ``reward_speed_range``).
@@ -308,12 +326,15 @@ def labeler_config(fast: bool = False, reward: str | LinearReward = TRUE_REWARD_
 
     :param fast: the config of the fast variant
     :param reward: the reward the driver should pursue (the true reward by default)
+    :param lane_offsets: the observation has :data:`LANE_OFFSET_FEATURES`, as
+        ``make_highway_continuous_env(lane_offsets=True)``'s
     """
     from highway_env.envs.highway_env import HighwayEnv, HighwayEnvFast
 
     linear = linear_reward(reward)
     config = (HighwayEnvFast if fast else HighwayEnv).default_config()
     config.update(FAST_CONFIG if fast else REFERENCE_CONFIG)
+    config["observation"] = observation_config(lane_offsets)
     config.update(
         collision_reward=linear.collision,
         right_lane_reward=linear.right_lane,
