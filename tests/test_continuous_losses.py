@@ -43,6 +43,24 @@ def test_unsquashed_label_loss_by_hand():
     assert th.isclose(unsquashed_label_loss(means, labels, weights=th.tensor([0.0, 2.0])), th.tensor(second), atol=1e-5)
 
 
+def test_label_losses_weigh_each_action_dimension_by_hand():
+    actions = th.tensor([[0.5, 0.0], [0.0, -1.0]])
+    labels = th.tensor([[0.0, 0.0], [1.0, 1.0]])
+    dimension_weights = th.tensor([2.0, 0.5])
+    # Squared errors (0.25, 0) and (1, 4), weighted 2 and 0.5: 0.5 and 2 + 2 = 4.
+    assert th.isclose(actor_label_loss(actions, labels, dimension_weights=dimension_weights), th.tensor((0.5 + 4.0) / 2))
+    both = actor_label_loss(actions, labels, weights=th.tensor([0.0, 3.0]), dimension_weights=dimension_weights)
+    assert th.isclose(both, th.tensor(3 * 4.0 / 2))
+    means = th.tensor([[1.0, 0.0], [0.0, 0.0]])
+    targets = th.tensor([[0.0, 0.0], [0.0, float(np.tanh(1.0))]])  # atanh: (0, 0) and (0, 1)
+    # Unsquashed errors (1, 0) and (0, 1), weighted 2 and 0.5.
+    unsquashed = unsquashed_label_loss(means, targets, dimension_weights=dimension_weights)
+    assert th.isclose(unsquashed, th.tensor((2.0 + 0.5) / 2), atol=1e-5)
+    assert th.isclose(
+        unsquashed_label_loss(means, targets, dimension_weights=th.ones(2)), unsquashed_label_loss(means, targets)
+    )
+
+
 def test_unsquashed_label_loss_keeps_its_gradient_where_the_actor_saturates():
     # An actor saturated at the upper bound (mean 6: tanh' = 2.5e-5) that should give -1: the squashed error's
     # gradient has all but vanished; the unsquashed one pulls with the full distance.

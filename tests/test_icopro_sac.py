@@ -314,11 +314,24 @@ def test_icopro_sac_with_two_envs():
         ({"label_tolerance": 2.0}, "label_tolerance"),
         ({"label_loss_space": "tanh"}, "label_loss_space"),
         ({"actor_q_normalization": 0.0}, "actor_q_normalization"),
+        ({"label_dimension_weights": [1.0, 2.0]}, "label_dimension_weights must hold 1 finite"),  # 1-D actions
+        ({"label_dimension_weights": [-1.0]}, "label_dimension_weights"),
+        ({"label_dimension_weights": [0.0]}, "not all 0"),
     ],
 )
 def test_icopro_sac_rejects_what_it_cannot_do(kwargs, message):
     with pytest.raises(ValueError, match=message):
         small_sac(**kwargs)
+
+
+@pytest.mark.parametrize("label_loss_space", ["squashed", "unsquashed"])
+def test_label_dimension_weights_scale_the_actor_label_terms(label_loss_space):
+    model = small_sac(label_loss_space=label_loss_space)
+    observations, labels = th.linspace(-1, 1, 8).reshape(8, 1), th.full((8, 1), 0.5)
+    plain, plain_actions = model.actor_label_terms(observations, labels)
+    model.label_dimension_weights = (3.0,)
+    weighted, weighted_actions = model.actor_label_terms(observations, labels)
+    assert plain > 0 and th.isclose(weighted, 3 * plain) and th.equal(weighted_actions, plain_actions)
 
 
 @pytest.mark.parametrize("label_loss_space", ["squashed", "unsquashed"])

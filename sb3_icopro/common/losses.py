@@ -79,24 +79,41 @@ def _weighted_mean(per_label: th.Tensor, weights: th.Tensor | None) -> th.Tensor
     return per_label.mean()
 
 
-def actor_label_loss(actions: th.Tensor, label_actions: th.Tensor, weights: th.Tensor | None = None) -> th.Tensor:
+def _squared_error(difference: th.Tensor, dimension_weights: th.Tensor | None) -> th.Tensor:
+    """(N,) the squared norm of each row of ``difference``, each action dimension weighted by ``dimension_weights``."""
+    squares = difference.pow(2).flatten(1)
+    return (squares if dimension_weights is None else squares * dimension_weights.reshape(1, -1)).sum(dim=1)
+
+
+def actor_label_loss(
+    actions: th.Tensor,
+    label_actions: th.Tensor,
+    weights: th.Tensor | None = None,
+    dimension_weights: th.Tensor | None = None,
+) -> th.Tensor:
     """Squared error between the actor's deterministic (squashed) actions and the labels, averaged over the batch.
 
-    ``mean_i w_i * ||mu(s_i) - a_i||^2``. Chosen over the tanh-Gaussian's negative log-likelihood: it is bounded
+    ``mean_i w_i * sum_d v_d (mu_d(s_i) - a_id)^2``. Chosen over the tanh-Gaussian's negative log-likelihood: it is bounded
     (at most 4 per dimension), its gradient does not blow up for labels on the bounds of the action box (where
     atanh is infinite), and it does not act on the policy's spread, which SAC's entropy term sets.
 
     :param actions: (N, action_dim) the actor's deterministic actions, scaled to [-1, 1]
     :param label_actions: (N, action_dim) the labels, scaled the same way
     :param weights: (N,) weight of each label's term; None: all 1
+    :param dimension_weights: (action_dim,) weight ``v_d`` of each action dimension's error; None: all 1
     """
-    return _weighted_mean((actions - label_actions).pow(2).flatten(1).sum(dim=1), weights)
+    return _weighted_mean(_squared_error(actions - label_actions, dimension_weights), weights)
 
 
 def unsquashed_label_loss(
-    mean_actions: th.Tensor, label_actions: th.Tensor, weights: th.Tensor | None = None, bound: float = 0.99
+    mean_actions: th.Tensor,
+    label_actions: th.Tensor,
+    weights: th.Tensor | None = None,
+    bound: float = 0.99,
+    dimension_weights: th.Tensor | None = None,
 ) -> th.Tensor:
-    """Squared error before the actor's tanh: ``mean_i w_i * ||u(s_i) - atanh(clip(a_i, -bound, bound))||^2``.
+    """Squared error before the actor's tanh: ``mean_i w_i * sum_d v_d (u_d(s_i) - atanh(clip(a_id, -bound,
+    bound)))^2``.
 
     The squashed error of :func:`actor_label_loss` has the gradient ``(tanh(u) - a) * (1 - tanh(u)^2)``, which
     vanishes where the actor saturates (as SAC on a proxy that pays for extreme actions drives it to); this one
@@ -107,9 +124,10 @@ def unsquashed_label_loss(
     :param label_actions: (N, action_dim) the labels, scaled to [-1, 1]
     :param weights: (N,) weight of each label's term; None: all 1
     :param bound: where labels are clipped, in (0, 1)
+    :param dimension_weights: (action_dim,) weight ``v_d`` of each action dimension's error; None: all 1
     """
     targets = th.atanh(label_actions.clamp(-bound, bound))
-    return _weighted_mean((mean_actions - targets).pow(2).flatten(1).sum(dim=1), weights)
+    return _weighted_mean(_squared_error(mean_actions - targets, dimension_weights), weights)
 
 
 def critic_margin_loss(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -68,6 +69,9 @@ class ICoProSAC(CorrectiveActorCritic, SAC):
         (detached) and multiplied by alpha, as TD3+BC (Fujimoto and Gu, 2021) weighs its Q term against its
         behaviour-cloning term (alpha 2.5 there), so that the label terms keep their weight however large the
         proxy's values grow
+    :param label_dimension_weights: weight of each action dimension's squared error in the actor's label terms
+        (None: all 1), for actions whose dimensions need different precision: on highway-continuous the steering
+        must be matched far more closely than the throttle (docs/results.md, "Continuous actions")
     :param _init_setup_model: build the networks now
     """
 
@@ -94,6 +98,7 @@ class ICoProSAC(CorrectiveActorCritic, SAC):
         correction_share: float | None = None,
         label_loss_space: str = "unsquashed",
         actor_q_normalization: float | None = None,
+        label_dimension_weights: Sequence[float] | None = None,
         learning_rate: float | Schedule = 3e-4,
         buffer_size: int = 100_000,
         learning_starts: int = 0,
@@ -189,6 +194,7 @@ class ICoProSAC(CorrectiveActorCritic, SAC):
         self.correction_share = correction_share
         self.label_loss_space = label_loss_space
         self.actor_q_normalization = actor_q_normalization
+        self.label_dimension_weights = None if label_dimension_weights is None else tuple(map(float, label_dimension_weights))
         self.n_finetune_updates = 0
         if _init_setup_model:
             self._setup_model()
@@ -212,6 +218,14 @@ class ICoProSAC(CorrectiveActorCritic, SAC):
             raise ValueError("The propagation phase has no loss term: enable use_td, label_weight or pseudo-labels")
 
     def _setup_model(self) -> None:
+        weights = self.label_dimension_weights
+        if weights is not None:
+            n_dimensions = int(np.prod(self.action_space.shape or ()))
+            if len(weights) != n_dimensions or not all(np.isfinite(w) and w >= 0 for w in weights) or sum(weights) == 0:
+                raise ValueError(
+                    f"label_dimension_weights must hold {n_dimensions} finite weights >= 0, not all 0 (one per action "
+                    f"dimension), got {weights}"
+                )
         self._setup_corrective_model(lambda: SAC._setup_model(self))
         # The continuous a^TGT comes from a copy of the actor taken after the finetune phase (SAC has no target actor).
         self.pseudo_label_actor = self.policy.make_actor()
@@ -346,11 +360,15 @@ class ICoProSAC(CorrectiveActorCritic, SAC):
 
         :return: (loss, actions)
         """
+        dimension_weights = None
+        if self.label_dimension_weights is not None:
+            dimension_weights = th.as_tensor(self.label_dimension_weights, dtype=label_actions.dtype, device=self.device)
         if self.label_loss_space == "unsquashed":
             mean_actions, _, _ = self.actor.get_action_dist_params(observations)
-            return unsquashed_label_loss(mean_actions, label_actions, weights), th.tanh(mean_actions)
+            loss = unsquashed_label_loss(mean_actions, label_actions, weights, dimension_weights=dimension_weights)
+            return loss, th.tanh(mean_actions)
         actions = self.deterministic_actions(observations)
-        return actor_label_loss(actions, label_actions, weights), actions
+        return actor_label_loss(actions, label_actions, weights, dimension_weights), actions
 
     def critic_label_terms(self, labels: LabelBatch) -> th.Tensor:
         """The critics' margin loss on labels: Q(s, a^L) >= Q(s, a_agent) + margin * distance(a^L, a_agent), on
