@@ -93,8 +93,8 @@ def actor_label_loss(
 ) -> th.Tensor:
     """Squared error between the actor's deterministic (squashed) actions and the labels, averaged over the batch.
 
-    ``mean_i w_i * sum_d v_d (mu_d(s_i) - a_id)^2``. Chosen over the tanh-Gaussian's negative log-likelihood: it is bounded
-    (at most 4 per dimension), its gradient does not blow up for labels on the bounds of the action box (where
+    ``mean_i w_i * sum_d v_d (mu_d(s_i) - a_id)^2``. Chosen over the tanh-Gaussian's negative log-likelihood: it is
+    bounded (at most 4 per dimension), its gradient does not blow up for labels on the bounds of the action box (where
     atanh is infinite), and it does not act on the policy's spread, which SAC's entropy term sets.
 
     :param actions: (N, action_dim) the actor's deterministic actions, scaled to [-1, 1]

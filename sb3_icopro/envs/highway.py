@@ -294,8 +294,8 @@ def make_highway_continuous_env(
     :param config: highway-env config entries that override :data:`CONTINUOUS_CONFIG`
     :param render_mode: highway-env's render mode
     :param lane_offsets: each vehicle's row also has :data:`LANE_OFFSET_FEATURES` (5 x 9 floats): its lateral
-        offset from its lane's centre (m) and its heading relative to the lane (rad), which lane keeping steers by;
-        from the other features the steering is a different function of ``y`` in each lane
+        offset from its lane's centre (m) and its heading relative to the lane (rad), which lane keeping steers by
+        (they did not help a cloned policy steer: docs/results.md, "Continuous actions")
     """
     import highway_env  # noqa: F401  (registers highway-fast-v0)
 
