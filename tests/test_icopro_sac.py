@@ -310,7 +310,6 @@ def test_icopro_sac_with_two_envs():
     ("kwargs", "message"),
     [
         ({"train_freq": 4}, "steps_per_iteration instead of train_freq"),
-        ({"query_selection": "uncertainty"}, "query_selection='uniform'"),
         ({"label_tolerance": 2.0}, "label_tolerance"),
         ({"label_loss_space": "tanh"}, "label_loss_space"),
         ({"actor_q_normalization": 0.0}, "actor_q_normalization"),
@@ -453,3 +452,22 @@ def test_pvp_td3_learns_from_corrections_alone():
     model.learn(4000)
     after = np.abs(model.predict(GRID, deterministic=True)[0] - best_action(GRID)).mean()
     assert after < 0.6 < before
+
+
+@pytest.mark.parametrize(
+    ("make", "selection"),
+    [
+        (small_sac, "uncertainty"),
+        (small_sac, "td_error"),
+        (small_sac, "novelty+uniform"),
+        (small_td3, "novelty"),  # TD3's actor features (its mu's hidden layers)
+    ],
+)
+def test_named_query_selectors_run_with_continuous_actions(make, selection):
+    labeler = worst_step_labeler()
+    model = make(labeler=labeler, query_selection=selection)
+    model.learn(400)
+    assert model.iteration == 2 and len(labeler.seen) == 8
+    by_score = [query for query in labeler.seen if query.selection_name == selection.split("+")[0]]
+    assert len(by_score) >= 6 and all(np.isfinite(query.selection_score) for query in by_score)
+    assert {query.selection_name for query in labeler.seen} <= {selection.split("+")[0], "uniform"}

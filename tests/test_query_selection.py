@@ -362,3 +362,91 @@ def test_selectors_score_dict_observations():
     for selector in (UncertaintySelector(), DisagreementSelector(), TDErrorSelector(), NoveltySelector()):
         scores = selector.score(model, segments)
         assert scores.shape == (len(segments),) and np.isfinite(scores).all(), selector.name
+
+
+# ------------------------------------------------------------------------------- continuous actions (actor-critic)
+class EndlessBoxEnv(EndlessEnv):
+    """EndlessEnv with one action in [-1, 1]."""
+
+    action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+
+def box_model(cls=None, **kwargs):
+    from sb3_icopro import ICoProSAC
+
+    params = dict(steps_per_iteration=40, segment_length=10, queries_per_iteration=1, buffer_size=100, batch_size=8)
+    return (cls or ICoProSAC)("MlpPolicy", EndlessBoxEnv(), seed=0, **{**params, **kwargs})
+
+
+def fill_box_iteration(model, xs: np.ndarray, rewards: np.ndarray | None = None) -> None:
+    """As :func:`fill_iteration`, with the action 0.0 (scaled: the middle of the box) at every step."""
+    rewards = np.zeros(len(xs)) if rewards is None else rewards
+    for step, x in enumerate(xs):
+        next_x = xs[step + 1] if step + 1 < len(xs) else x
+        model.replay_buffer.add(
+            np.array([[x, 1.0]], np.float32),
+            np.array([[next_x, 1.0]], np.float32),
+            np.zeros((1, 1), np.float32),
+            np.array([rewards[step]]),
+            np.array([False]),
+            [{}],
+        )
+
+
+def test_continuous_disagreement_scores_the_distance_to_the_reference_actor(monkeypatch):
+    model = box_model()
+    fill_box_iteration(model, segment_xs(1.0, 2.0, 3.0, 0.5))
+
+    # The reference agrees with the actor except where x > 2.5, where it says +1.
+    def reference(observations):
+        own = model.deterministic_actions(observations)
+        return th.where(observations[:, :1] > 2.5, th.ones_like(own), own)
+
+    monkeypatch.setattr(model, "reference_actions", reference)
+    scores = DisagreementSelector().score(model, model.candidate_segments())
+    assert scores[2] > 0.05 and np.all(scores[[0, 1, 3]] == 0)
+    assert chosen_with("disagreement", model) == [2]
+
+
+def test_continuous_disagreement_reads_the_pseudo_label_actor_and_the_target_actor():
+    from sb3_icopro import PVPTD3
+
+    sac, td3 = box_model(), box_model(PVPTD3)
+    for model in (sac, td3):
+        fill_box_iteration(model, segment_xs(1.0, 2.0, 3.0, 0.5))
+    # Nothing trained yet: ICoProSAC's pseudo-label actor is a fresh actor, TD3's target a copy of its actor.
+    assert DisagreementSelector().score(sac, sac.candidate_segments()).max() > 0
+    np.testing.assert_array_equal(DisagreementSelector().score(td3, td3.candidate_segments()), np.zeros(4))
+    sac.sync_pseudo_label_actor()  # the copy the propagation phase starts from: no disagreement left
+    np.testing.assert_array_equal(DisagreementSelector().score(sac, sac.candidate_segments()), np.zeros(4))
+
+
+def test_continuous_uncertainty_scores_the_spread_of_the_critics(monkeypatch):
+    model = box_model()
+    fill_box_iteration(model, segment_xs(1.0, -4.0, 2.0, 3.0))
+    monkeypatch.setattr(model, "critic", lambda obs, actions: (th.zeros(len(obs), 1), obs[:, :1]))  # spread |x|
+    scores = UncertaintySelector().score(model, model.candidate_segments())
+    np.testing.assert_allclose(scores, [1.005, 3.995, 2.005, 3.005], atol=1e-5)
+    assert chosen_with("uncertainty", model) == [1]
+
+
+def test_continuous_td_error_picks_the_surprising_proxy_reward(monkeypatch):
+    model = box_model()
+    rewards = np.zeros(40)
+    rewards[20:30] = -3.0
+    fill_box_iteration(model, segment_xs(1.0, 2.0, 3.0, 4.0), rewards)
+    zeros = lambda obs, actions: (th.zeros(len(obs), 1), th.zeros(len(obs), 1))  # noqa: E731
+    monkeypatch.setattr(model, "critic", zeros)
+    monkeypatch.setattr(model, "critic_target", zeros)
+    np.testing.assert_allclose(TDErrorSelector().score(model, model.candidate_segments()), [0, 0, 3, 0])
+    assert chosen_with("td_error", model) == [2]
+
+
+def test_continuous_novelty_picks_the_segment_farthest_from_the_labels():
+    model = box_model()
+    fill_box_iteration(model, segment_xs(1.0, 40.0, 2.0, 3.0))
+    labeled = np.array([[x, 1.0] for x in segment_xs(1.0, 2.0, 3.0)], np.float32)
+    model.labeled_buffer.add(labeled, np.zeros((len(labeled), 1), np.float32))
+    scores = NoveltySelector().score(model, model.candidate_segments())
+    assert np.argmax(scores) == 1 and np.all(scores[[0, 2, 3]] < 1e-3) and scores[1] > 10  # cdist: float32 error
+    assert chosen_with("novelty", model) == [1]

@@ -46,11 +46,6 @@ class CorrectiveActorCritic(CorrectiveAlgorithm):
 
     def _check_hyperparameters(self) -> None:
         super()._check_hyperparameters()
-        if isinstance(self.query_selection, str) and self.query_selection != "uniform":
-            raise ValueError(
-                f"{type(self).__name__} supports query_selection='uniform' or a QuerySelector: the named selectors "
-                f"score segments with a discrete Q-network (got {self.query_selection!r})"
-            )
         if not 0.0 <= self.label_tolerance <= 1.0:
             raise ValueError(f"label_tolerance must lie in [0, 1] (a share of the action range), got {self.label_tolerance}")
 
@@ -67,6 +62,11 @@ class CorrectiveActorCritic(CorrectiveAlgorithm):
     def deterministic_actions(self, observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
         """The policy's deterministic (mean, squashed) actions, scaled to [-1, 1], with gradients."""
         return self.policy._predict(observations, deterministic=True)
+
+    def reference_actions(self, observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
+        """The actions the ``"disagreement"`` query selector compares the actor's with, scaled to [-1, 1]: the
+        target actor's (TD3); ICoProSAC overrides it with its pseudo-label actor's."""
+        return self.actor_target(observations)  # type: ignore[attr-defined]
 
     def actions_differ(self, agent_actions: np.ndarray, labeler_actions: np.ndarray) -> np.ndarray:
         """Whether the labeler's own action is farther than ``label_tolerance`` from the agent's, per state."""

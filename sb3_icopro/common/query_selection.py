@@ -16,6 +16,17 @@ Built-in selectors score each state of a segment and average over its steps (``r
 - :class:`NoveltySelector` (``"novelty"``): the distance, in the Q-network's feature space (the output of its features
   extractor and hidden layers, before the last linear layer), to the nearest labeled state; 0 everywhere while no
   state is labeled, so the first queries are drawn uniformly.
+
+With continuous actions (``ICoProSAC``, ``PVPTD3``: an actor and twin critics, no Q-network to argmax) the same
+names score the actor-critic's analogues (:func:`is_actor_critic` tells them apart):
+
+- ``"uncertainty"``: the spread of the critics' values of the actor's deterministic action, ``max_i Q_i - min_i Q_i``;
+- ``"disagreement"``: the distance (:func:`~sb3_icopro.common.losses.action_distance`, a share of the action range)
+  between the actor's deterministic action and its reference's (``reference_actions``: ICoProSAC's pseudo-label
+  actor, TD3's target actor);
+- ``"td_error"``: ``|r + gamma (1 - done) min_i Q_target_i(s', mu(s')) - min_i Q_i(s, a)|``, with the actor's
+  deterministic next action and no entropy bonus;
+- ``"novelty"``: the distance in the actor's feature space (its features extractor and hidden layers).
 """
 
 from __future__ import annotations
@@ -25,7 +36,7 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, ClassVar, Literal
+from typing import TYPE_CHECKING, Any, ClassVar, Literal, TypeGuard
 
 import numpy as np
 import torch as th
@@ -33,7 +44,7 @@ from stable_baselines3.common.utils import obs_as_tensor
 from torch import nn
 
 from sb3_icopro.common.diagnostics import q_values_in_batches
-from sb3_icopro.common.losses import td_targets
+from sb3_icopro.common.losses import action_distance, td_targets
 from sb3_icopro.common.policies import DuelingHead
 from sb3_icopro.common.replay import observations_at, transitions_at
 from sb3_icopro.common.segments import Segment
@@ -155,6 +166,13 @@ class UncertaintySelector(StepScoreSelector):
     selector_name: ClassVar[str | None] = "uncertainty"
 
     def step_scores(self, model: CorrectiveDQN, positions: np.ndarray, env_indices: np.ndarray) -> np.ndarray:
+        if is_actor_critic(model):
+
+            def critics_spread(observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
+                values = th.cat(model.critic(observations, model.deterministic_actions(observations)), dim=1)
+                return (values.max(dim=1).values - values.min(dim=1).values).reshape(-1)
+
+            return in_batches(critics_spread, replay_observations(model, positions, env_indices))
         q_values = q_values_in_batches(model.q_net, replay_observations(model, positions, env_indices), BATCH_SIZE)
         if q_values.shape[1] < 2:
             return np.zeros(len(q_values))
@@ -170,6 +188,12 @@ class DisagreementSelector(StepScoreSelector):
 
     def step_scores(self, model: CorrectiveDQN, positions: np.ndarray, env_indices: np.ndarray) -> np.ndarray:
         observations = replay_observations(model, positions, env_indices)
+        if is_actor_critic(model):
+
+            def distance(batch: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
+                return action_distance(model.deterministic_actions(batch), model.reference_actions(batch))
+
+            return in_batches(distance, observations)
         online = q_values_in_batches(model.q_net, observations, BATCH_SIZE).argmax(axis=1)
         target = q_values_in_batches(model.q_net_target, observations, BATCH_SIZE).argmax(axis=1)
         return (online != target).astype(np.float64)
@@ -189,8 +213,14 @@ class TDErrorSelector(StepScoreSelector):
             for start in range(0, len(order), BATCH_SIZE):
                 chosen = order[start : start + BATCH_SIZE]
                 samples = transitions_at(model.replay_buffer, positions[chosen], env_indices[chosen], model._vec_normalize_env)
-                q_taken = model.q_net(samples.observations).gather(1, samples.actions.long())
-                target = td_targets(model.q_net_target(samples.next_observations), samples, model.gamma)
+                if is_actor_critic(model):
+                    q_taken = model.min_q(samples.observations, samples.actions)
+                    next_actions = model.deterministic_actions(samples.next_observations)
+                    next_values = th.cat(model.critic_target(samples.next_observations, next_actions), dim=1)
+                    target = td_targets(next_values.min(dim=1, keepdim=True).values, samples, model.gamma)
+                else:
+                    q_taken = model.q_net(samples.observations).gather(1, samples.actions.long())
+                    target = td_targets(model.q_net_target(samples.next_observations), samples, model.gamma)
                 errors[chosen] = (target - q_taken).abs().squeeze(1).cpu().numpy()
         return errors
 
@@ -215,16 +245,22 @@ class NoveltySelector(StepScoreSelector):
         if len(labels) == 0:
             return np.zeros(len(positions))
         chosen = np.unique(np.linspace(0, len(labels) - 1, min(len(labels), self.max_reference)).astype(np.int64))
+
+        def features(observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
+            return (
+                actor_features(model.actor, observations) if is_actor_critic(model) else q_features(model.q_net, observations)
+            )
+
         with th.no_grad():
             reference = th.cat(
                 [
-                    q_features(model.q_net, labels.get(chosen[start : start + BATCH_SIZE], model._vec_normalize_env)[0])
+                    features(labels.get(chosen[start : start + BATCH_SIZE], model._vec_normalize_env)[0])
                     for start in range(0, len(chosen), BATCH_SIZE)
                 ]
             )
 
             def nearest(observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
-                return th.cdist(q_features(model.q_net, observations), reference).min(dim=1).values
+                return th.cdist(features(observations), reference).min(dim=1).values
 
             return in_batches(nearest, replay_observations(model, positions, env_indices))
 
@@ -372,6 +408,28 @@ def in_batches(function: Callable[[Any], th.Tensor], observations: th.Tensor | d
     return np.concatenate(parts) if parts else np.zeros(0)
 
 
+def is_actor_critic(model: object) -> TypeGuard[Any]:
+    """Whether ``model`` is an actor-critic of the corrective loop (``ICoProSAC``, ``PVPTD3``: Box actions, an actor
+    and critics) rather than a Q-network one (``ICoPro`` and its baselines). (Narrowed to ``Any``: their actor and
+    critics are SB3's SAC or TD3 attributes, which the mixin ``CorrectiveActorCritic`` does not declare.)"""
+    return not hasattr(model, "q_net") and hasattr(model, "actor") and hasattr(model, "critic")
+
+
+def actor_features(actor: nn.Module, observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
+    """An SB3 actor's features of ``observations``: its features extractor, then its hidden layers (SAC's
+    ``latent_pi``; TD3's ``mu`` without its last linear layer and tanh), i.e. what its action layer reads.
+
+    :return: (N, features) float tensor
+    """
+    features = actor.extract_features(observations, actor.features_extractor)  # type: ignore[operator]
+    if isinstance(getattr(actor, "latent_pi", None), nn.Module):
+        return actor.latent_pi(features)  # type: ignore[operator]
+    mu = getattr(actor, "mu", None)
+    if isinstance(mu, nn.Sequential) and len(mu) > 2:
+        return mu[:-2](features)
+    return features
+
+
 def q_features(q_net: nn.Module, observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
     """The Q-network's features of ``observations``: its features extractor, then its hidden layers (a dueling
     network's shared trunk), i.e. what its last linear layer reads.
@@ -401,6 +459,8 @@ __all__ = [
     "TDErrorSelector",
     "UncertaintySelector",
     "UniformSelector",
+    "actor_features",
+    "is_actor_critic",
     "make_selector",
     "q_features",
     "replay_observations",

@@ -31,12 +31,8 @@ FEATURES = ("collision", "non_collision", "right_lane", "high_speed", "low_speed
 SPEED_RANGE = (21.0, 25.0)
 TRUE_REWARD_PRESET = "default"
 
-_OBSERVATION = {
-    "type": "Kinematics",
-    "vehicles_count": 5,
-    "features": ["presence", "x", "y", "vx", "vy", "cos_h", "sin_h"],
-    "absolute": False,
-}
+_FEATURES = ["presence", "x", "y", "vx", "vy", "cos_h", "sin_h"]
+_OBSERVATION = {"type": "Kinematics", "vehicles_count": 5, "features": _FEATURES, "absolute": False}
 LANE_OFFSET_FEATURES = ("lat_off", "ang_off")
 """highway-env's Kinematics features relative to a vehicle's own lane: lateral offset from its centre (m) and heading
 relative to its direction (rad), not normalised."""
@@ -311,7 +307,7 @@ def observation_config(lane_offsets: bool = False) -> dict[str, Any]:
     ``lane_offsets``."""
     if not lane_offsets:
         return _OBSERVATION
-    return {**_OBSERVATION, "features": [*_OBSERVATION["features"], *LANE_OFFSET_FEATURES]}
+    return {**_OBSERVATION, "features": [*_FEATURES, *LANE_OFFSET_FEATURES]}
 
 
 def labeler_config(

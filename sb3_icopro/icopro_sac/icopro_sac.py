@@ -278,6 +278,11 @@ class ICoProSAC(CorrectiveActorCritic, SAC):
         self.logger.record("train/finetune_epochs", epoch)
         self.logger.record("train/finetune_n_updates", self.n_finetune_updates, exclude="tensorboard")
 
+    def reference_actions(self, observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
+        """The pseudo-label actor's deterministic actions (the copy taken after the last finetune phase), scaled:
+        what the ``"disagreement"`` query selector compares the actor's with, as ICoPro's compares Q with its target."""
+        return self.pseudo_label_actor(observations, deterministic=True)
+
     def sync_pseudo_label_actor(self) -> None:
         """Copy the actor into the pseudo-label actor (the analogue of ICoPro's copy of Q into its target network)."""
         polyak_update(self.actor.parameters(), self.pseudo_label_actor.parameters(), 1.0)
