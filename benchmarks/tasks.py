@@ -304,6 +304,14 @@ ALGOS: dict[str, Algo] = {
     "icopro-sac-q-normalized": Algo(
         ICoProSAC, "icopro_sac", {"gradient_steps": 1000, "actor_q_normalization": 2.5}, continuous=True
     ),
+    # The entropy start that met the goal on Pendulum, its queries chosen by a selector's score (and a uniform
+    # share): issue 14's selectors with continuous actions (icopro-sac-ent-0.1 is their uniform baseline).
+    **{
+        f"icopro-sac-ent-0.1-{name.replace('_', '-')}": Algo(
+            ICoProSAC, "icopro_sac", {"ent_coef": "auto_0.1", "query_selection": f"{name}+uniform"}, continuous=True
+        )
+        for name in SELECTION_VARIANTS
+    },
     "pvp-td3": Algo(PVPTD3, "pvp_td3", continuous=True),
     "sac": Algo(SAC, "sac", uses_labels=False, continuous=True),
 }

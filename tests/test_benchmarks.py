@@ -294,9 +294,11 @@ def test_selection_variants_are_icopro_with_a_uniform_share():
     names = ["icopro-uncertainty", "icopro-disagreement", "icopro-td-error", "icopro-novelty"]
     assert list(SELECTION_VARIANTS) == ["uncertainty", "disagreement", "td_error", "novelty"]
     for name, selector_name in zip(names, SELECTION_VARIANTS, strict=True):
-        selection = make_selector(ALGOS[name].kwargs["query_selection"])
-        assert isinstance(selection, MixtureSelector) and selection.uniform_share == 0.25
-        assert selection.selector.name == selector_name
+        for variant in (name, name.replace("icopro-", "icopro-sac-ent-0.1-")):  # and ICoProSAC's, on Pendulum's setting
+            selection = make_selector(ALGOS[variant].kwargs["query_selection"])
+            assert isinstance(selection, MixtureSelector) and selection.uniform_share == 0.25
+            assert selection.selector.name == selector_name
+        assert ALGOS[name.replace("icopro-", "icopro-sac-ent-0.1-")].kwargs["ent_coef"] == "auto_0.1"
 
 
 def test_every_cell_builds_what_the_snapshot_says():
@@ -306,8 +308,8 @@ def test_every_cell_builds_what_the_snapshot_says():
     tests/data/benchmark_cells.json`` and say why in the commit. In a process of its own: importing rl-zoo3, as other
     tests do, replaces gymnasium's TimeLimit, which the benchmark's envs never had."""
     snapshot = pathlib.Path(__file__).parent / "data" / "benchmark_cells.json"
-    assert len(json.loads(snapshot.read_text())["cells"]) == 595
-    assert "all 595 cells as in" in run(str(BENCHMARKS / "cells.py"), "--check", str(snapshot))
+    assert len(json.loads(snapshot.read_text())["cells"]) == 635
+    assert "all 635 cells as in" in run(str(BENCHMARKS / "cells.py"), "--check", str(snapshot))
 
 
 # ------------------------------------------------------------------------- the same runs through the command line
