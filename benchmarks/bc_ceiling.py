@@ -111,8 +111,7 @@ def accuracy_by_action(predicted: np.ndarray, actions: np.ndarray, model: Any = 
     if actions.dtype.kind == "f":
         from sb3_icopro.common.losses import action_distance
 
-        scaled = [th.as_tensor(model.policy.scale_action(a)) for a in (predicted, actions)]
-        predicted_scaled, actions_scaled = scaled
+        predicted_scaled, actions_scaled = (th.as_tensor(model.policy.scale_action(a)) for a in (predicted, actions))
         distances = action_distance(predicted_scaled, actions_scaled).numpy()
         per_dimension = 0.5 * (predicted_scaled - actions_scaled).abs().flatten(1).mean(dim=0)
         return {

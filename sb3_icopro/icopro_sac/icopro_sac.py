@@ -214,10 +214,6 @@ class ICoProSAC(CorrectiveActorCritic, SAC):
             raise ValueError(f"label_loss_space must be one of {LABEL_LOSS_SPACES}, got {self.label_loss_space!r}")
         if self.actor_q_normalization is not None and self.actor_q_normalization <= 0:
             raise ValueError(f"actor_q_normalization must be None or > 0, got {self.actor_q_normalization}")
-        if not (self.use_td or self.label_weight > 0 or (self.use_pseudo_labels and self.pseudo_label_weight > 0)):
-            raise ValueError("The propagation phase has no loss term: enable use_td, label_weight or pseudo-labels")
-
-    def _setup_model(self) -> None:
         weights = self.label_dimension_weights
         if weights is not None:
             n_dimensions = int(np.prod(self.action_space.shape or ()))
@@ -226,6 +222,10 @@ class ICoProSAC(CorrectiveActorCritic, SAC):
                     f"label_dimension_weights must hold {n_dimensions} finite weights >= 0, not all 0 (one per action "
                     f"dimension), got {weights}"
                 )
+        if not (self.use_td or self.label_weight > 0 or (self.use_pseudo_labels and self.pseudo_label_weight > 0)):
+            raise ValueError("The propagation phase has no loss term: enable use_td, label_weight or pseudo-labels")
+
+    def _setup_model(self) -> None:
         self._setup_corrective_model(lambda: SAC._setup_model(self))
         # The continuous a^TGT comes from a copy of the actor taken after the finetune phase (SAC has no target actor).
         self.pseudo_label_actor = self.policy.make_actor()
