@@ -89,6 +89,11 @@ def target_of(score: float, fraction: float) -> float:
     return score - (1.0 - fraction) * abs(score)
 
 
+def target_share(score: float, fraction: float) -> str:
+    """How :func:`target_of` places the target against ``score``, in words: "90% of" or "10% of its size below"."""
+    return f"{fraction:.0%} of" if score >= 0 else f"{1 - fraction:.0%} of its size below"
+
+
 def labels_to_target(frame: pd.DataFrame, scores: pd.DataFrame, fraction: float = 0.9) -> pd.DataFrame:
     """One row per trained run: the target, whether and when (labels, env steps) it was first reached, and the
     final true return and labels used.
@@ -180,7 +185,7 @@ def markdown(table: pd.DataFrame, scores: pd.DataFrame, fraction: float, baselin
     for (task, labeler, budget), rows in table.groupby(GROUP_KEY, sort=True):
         score = scores[(scores["task"] == task) & (scores["labeler"] == labeler)].iloc[0]
         target = target_of(score["score"], fraction)
-        share = f"{fraction:.0%} of" if score["score"] >= 0 else f"{1 - fraction:.0%} of its size below"
+        share = target_share(score["score"], fraction)
         lines += [
             f"### {task}, {labeler} labeler, budget {budget if budget >= 0 else 'none'}",
             "",
@@ -230,8 +235,9 @@ def plot(frame: pd.DataFrame, scores: pd.DataFrame, fraction: float, out: pathli
                 )
             score = scores[(scores["task"] == task) & (scores["labeler"] == labeler)]["score"]
             if len(score) and not math.isnan(float(score.iloc[0])):
-                target = target_of(float(score.iloc[0]), fraction)
-                axis.axhline(target, color="black", linestyle="--", linewidth=1, label=f"target ({fraction:.0%} of labeler)")
+                score_value = float(score.iloc[0])
+                target_label = f"target ({target_share(score_value, fraction)} the labeler's)"
+                axis.axhline(target_of(score_value, fraction), color="black", linestyle="--", linewidth=1, label=target_label)
             axis.set_title(f"{labeler} labeler", fontsize=10)
             axis.set_xlabel("labels used")
             axis.set_ylabel("true return")

@@ -284,6 +284,8 @@ def test_labels_to_target_sets_targets_below_negative_scores():
 
     assert ltt.target_of(500.0, 0.9) == 450.0
     assert ltt.target_of(-162.0, 0.9) == pytest.approx(-178.2)
+    assert ltt.target_share(500.0, 0.9) == "90% of"
+    assert ltt.target_share(-162.0, 0.9) == "10% of its size below"
 
 
 def test_selection_variants_are_icopro_with_a_uniform_share():
