@@ -132,6 +132,19 @@ def test_which_algorithms_use_the_proxy_reward(algo, uses_reward):
     assert th.equal(parameters[0], parameters[1]) is not uses_reward
 
 
+@pytest.mark.parametrize(("algo", "uses_action"), [(RLIF, False), (PVP, True), (DQfD, True), (ICoPro, True)])
+def test_which_algorithms_use_the_corrective_action(algo, uses_action):
+    """RLIF learns only where the labeler corrected, so corrections of the same states to another action (what a
+    noisy labeler's random actions are) train it bit for bit the same; the others learn the action."""
+    parameters = []
+    for action in (0, 1):
+        model = small(algo, labeler=ScriptedLabeler(first_state_correction(action)), finetune_max_epochs=5)
+        model.learn(400)
+        assert model.labeled_buffer.n_corrections > 0
+        parameters.append(th.nn.utils.parameters_to_vector(model.q_net.parameters()).detach())
+    assert th.equal(parameters[0], parameters[1]) is not uses_action
+
+
 def test_dqfd_loss_by_hand():
     """DQfD's step: Huber TD (1-step and n-step, proxy reward) + 1.0 x the margin loss on sampled labels."""
     model = small(DQfD)
