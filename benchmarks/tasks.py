@@ -263,6 +263,8 @@ ALGOS: dict[str, Algo] = {
     "icopro-10-queries": Algo(ICoPro, "icopro", {"queries_per_iteration": 10}),
     "icopro-60-queries": Algo(ICoPro, "icopro", {"queries_per_iteration": 60}),
     "icopro-mlp-64": Algo(ICoPro, "icopro", {"policy": "MlpPolicy"}),
+    # Q learns rescaled returns (the transformed Bellman operator of Ape-X DQfD), so the margin is in their units.
+    "icopro-value-rescaling": Algo(ICoPro, "icopro", {"value_rescaling": True}),
     # The task's network with an ego-attention features extractor over the vehicle rows (highway only): issue 16.
     **{
         f"{name}-attention": Algo(

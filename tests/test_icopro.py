@@ -13,6 +13,7 @@ from stable_baselines3.common.envs import FakeImageEnv, SimpleMultiObsEnv
 
 from sb3_icopro import ICoPro, LabelerCallback
 from sb3_icopro.common.corrective_dqn import PropagationBatch
+from sb3_icopro.common.losses import td_loss, td_targets
 from sb3_icopro.common.replay import transitions_at
 from sb3_icopro.labelers import Correction, InvalidCorrectionError
 
@@ -187,6 +188,23 @@ def test_pseudo_labels_use_the_stored_label_not_the_target_network():
     with th.no_grad():
         expected = model.q_net_target(unlabeled.samples.observations).argmax(dim=1).numpy()
     np.testing.assert_array_equal(model.pseudo_labels(unlabeled).numpy(), expected)
+
+
+def test_value_rescaling_trains_q_towards_rescaled_targets_and_is_saved(tmp_path):
+    model = make_model(value_rescaling=True, n_steps=1)
+    model.learn(200)
+    batch = batch_at(model, np.arange(50), np.zeros(50, int))
+    q_values = model.q_net(batch.samples.observations)
+    q_taken = q_values.gather(1, batch.samples.actions.long())
+    with th.no_grad():
+        next_q = model.q_net_target(batch.samples.next_observations)
+    rescaled = td_loss(q_taken, td_targets(next_q, batch.samples, model.gamma, value_rescaling=True))
+    raw = td_loss(q_taken, td_targets(next_q, batch.samples, model.gamma))
+    assert not th.isclose(rescaled, raw)
+    th.testing.assert_close(model.td_terms(batch, q_values)["td_loss"], rescaled)
+    model.save(tmp_path / "model.zip")
+    assert ICoPro.load(tmp_path / "model.zip", env=cartpole_zero_proxy()).value_rescaling is True
+    assert make_model().value_rescaling is False  # the reference: raw returns
 
 
 def test_labels_lose_their_link_when_the_replay_buffer_wraps():

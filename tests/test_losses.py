@@ -5,7 +5,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
-from sb3_icopro.common.losses import large_margin_loss, td_targets
+from sb3_icopro.common.losses import inverse_value_rescale, large_margin_loss, td_targets, value_rescale
 
 
 def test_margin_loss_by_hand():
@@ -60,3 +60,35 @@ def test_td_targets_use_n_step_discounts_and_dones():
     assert th.allclose(td_targets(next_q, samples, gamma=0.99), th.tensor([[0.5 + 0.9 * 3.0], [1.0]]))
     one_step = samples._replace(discounts=None)
     assert th.allclose(td_targets(next_q, one_step, gamma=0.5), th.tensor([[0.5 + 1.5], [1.0]]))
+
+
+def test_value_rescale_by_hand():
+    # h(3) = sqrt(4) - 1 + 0.003; h(-8) = -(sqrt(9) - 1) - 0.008; h(0) = 0
+    values = th.tensor([3.0, -8.0, 0.0], dtype=th.float64)
+    assert th.allclose(value_rescale(values), th.tensor([1.003, -2.008, 0.0], dtype=th.float64))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(min_value=-1e4, max_value=1e4, allow_nan=False))
+def test_inverse_value_rescale_inverts_it(value):
+    x = th.tensor([value], dtype=th.float64)
+    assert th.allclose(inverse_value_rescale(value_rescale(x)), x, rtol=1e-6, atol=1e-6)
+    assert th.allclose(value_rescale(inverse_value_rescale(x / 100)), x / 100, rtol=1e-6, atol=1e-6)
+
+
+def test_td_targets_with_value_rescaling_apply_the_transformed_bellman_operator():
+    # Q-values are rescaled returns: the target is h(r + discount * h^-1(max Q')), 0 past a done.
+    next_q = value_rescale(th.tensor([[1.0, 3.0], [2.0, 0.0]], dtype=th.float64))
+    samples = ReplayBufferSamples(
+        observations=th.zeros(2, 1),
+        actions=th.zeros(2, 1),
+        next_observations=th.zeros(2, 1),
+        dones=th.tensor([[0.0], [1.0]], dtype=th.float64),
+        rewards=th.tensor([[1.0], [1.0]], dtype=th.float64),
+        discounts=None,
+    )
+    targets = td_targets(next_q, samples, gamma=0.5, value_rescaling=True)
+    expected = th.tensor([[np.sqrt(3.5) - 1 + 2.5e-3], [np.sqrt(2.0) - 1 + 1e-3]], dtype=th.float64)
+    assert th.allclose(targets, expected)
+    # Without it, the same Q-values are read as raw returns.
+    assert not th.allclose(td_targets(next_q, samples, gamma=0.5), expected)

@@ -102,6 +102,10 @@ class CorrectiveDQN(CorrectiveAlgorithm, DQN):
     :param exploration_initial_eps: initial epsilon (reference: 0.001 throughout)
     :param exploration_final_eps: final epsilon (reference 0.001)
     :param max_grad_norm: gradient-norm clip of both phases (reference 50)
+    :param value_rescaling: learn rescaled returns ``h(Q)`` (:func:`~sb3_icopro.common.losses.value_rescale`, the
+        transformed Bellman operator of Ape-X DQfD) instead of raw ones, so that a margin in units of Q means the
+        same for small and large returns; off by default (the reference learns C51 over [-10, 10]; docs/results.md
+        measures this switch on highway)
     :param steps_per_iteration: env steps collected per iteration, all envs together (reference: Atari 5000,
         highway 1000); must be a multiple of the number of envs. ``None`` (default): 1000, or half of a
         ``buffer_size`` under 2000 (rounded down to a multiple of the number of envs), set in ``_setup_model``
@@ -165,6 +169,7 @@ class CorrectiveDQN(CorrectiveAlgorithm, DQN):
         exploration_initial_eps: float = 0.001,
         exploration_final_eps: float = 0.001,
         max_grad_norm: float = 50.0,
+        value_rescaling: bool = False,
         steps_per_iteration: int | None = None,
         segment_length: int = 10,
         segment_alignment: SegmentAlignment = "start",
@@ -213,6 +218,7 @@ class CorrectiveDQN(CorrectiveAlgorithm, DQN):
             _init_setup_model=False,
         )
         del self.target_update_interval  # set by DQN, used by nothing here (the target is synced in train())
+        self.value_rescaling = value_rescaling
         self._init_corrective(
             labeler,
             label_store,
@@ -318,7 +324,7 @@ class CorrectiveDQN(CorrectiveAlgorithm, DQN):
             if zero_reward:
                 sample = sample._replace(rewards=th.zeros_like(sample.rewards))
             with th.no_grad():
-                target = td_targets(self.q_net_target(sample.next_observations), sample, self.gamma)
+                target = td_targets(self.q_net_target(sample.next_observations), sample, self.gamma, self.value_rescaling)
             terms[name] = td_loss(q_taken, target)
         return terms
 

@@ -31,11 +31,35 @@ def large_margin_loss(
     return per_label.mean()
 
 
-def td_targets(next_q_values_target: th.Tensor, samples: ReplayBufferSamples, gamma: float) -> th.Tensor:
-    """``r + discount * (1 - done) * max_a Q_target(s', a)``, shape (N, 1); n-step samples carry their discounts."""
+VALUE_RESCALING_EPS = 1e-3
+"""The epsilon of the value rescaling ``h`` (Pohlen et al. 2018, "Observe and Look Further", as in R2D2)."""
+
+
+def value_rescale(values: th.Tensor, eps: float = VALUE_RESCALING_EPS) -> th.Tensor:
+    """``h(x) = sign(x) (sqrt(|x| + 1) - 1) + eps x``: squashes returns so that large and small ones share a scale."""
+    return th.sign(values) * (th.sqrt(values.abs() + 1) - 1) + eps * values
+
+
+def inverse_value_rescale(values: th.Tensor, eps: float = VALUE_RESCALING_EPS) -> th.Tensor:
+    """The inverse of :func:`value_rescale`: a rescaled value back in units of return."""
+    root = (th.sqrt(1 + 4 * eps * (values.abs() + 1 + eps)) - 1) / (2 * eps)
+    return th.sign(values) * (root**2 - 1)
+
+
+def td_targets(
+    next_q_values_target: th.Tensor, samples: ReplayBufferSamples, gamma: float, value_rescaling: bool = False
+) -> th.Tensor:
+    """``r + discount * (1 - done) * max_a Q_target(s', a)``, shape (N, 1); n-step samples carry their discounts.
+
+    With ``value_rescaling`` the Q-values are rescaled returns (:func:`value_rescale`): the target is
+    ``h(r + discount * (1 - done) * h^-1(max_a Q_target(s', a)))``, the transformed Bellman operator of Ape-X DQfD.
+    """
     discounts = samples.discounts if samples.discounts is not None else gamma
     next_values = next_q_values_target.max(dim=1, keepdim=True).values
-    return samples.rewards + (1 - samples.dones) * discounts * next_values
+    if value_rescaling:
+        next_values = inverse_value_rescale(next_values)
+    targets = samples.rewards + (1 - samples.dones) * discounts * next_values
+    return value_rescale(targets) if value_rescaling else targets
 
 
 def td_loss(q_taken: th.Tensor, target: th.Tensor) -> th.Tensor:

@@ -220,7 +220,9 @@ class TDErrorSelector(StepScoreSelector):
                     target = td_targets(next_values.min(dim=1, keepdim=True).values, samples, model.gamma)
                 else:
                     q_taken = model.q_net(samples.observations).gather(1, samples.actions.long())
-                    target = td_targets(model.q_net_target(samples.next_observations), samples, model.gamma)
+                    target = td_targets(
+                        model.q_net_target(samples.next_observations), samples, model.gamma, model.value_rescaling
+                    )
                 errors[chosen] = (target - q_taken).abs().squeeze(1).cpu().numpy()
         return errors
 
