@@ -27,12 +27,13 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
 import run
-from tasks import ALGOS, LABELER_AS_POLICY, LABELERS, MODES, TASKS
+from tasks import ALGOS, LABELER_AS_POLICY, LABELERS, MODES, TASKS, labeler_runs_on
 
 from sb3_icopro.envs import TRUE_REWARD_KEY
 
@@ -83,6 +84,11 @@ def describe(value: Any, depth: int = 0) -> Any:
         return sorted(describe(item, depth + 1) for item in value)
     if isinstance(value, gym.Env | VecEnv):
         return {"env": qualified_name(type(value))}
+    if isinstance(value, BaseAlgorithm):  # a trained oracle: what it is and a digest of its weights
+        digest = hashlib.sha256()
+        for name, tensor in sorted(value.policy.state_dict().items()):
+            digest.update(name.encode() + tensor.detach().cpu().numpy().tobytes())
+        return {"class": qualified_name(type(value)), "parameters_sha256": digest.hexdigest()}
     if depth > 8:
         return {"class": qualified_name(type(value))}
     if dataclasses.is_dataclass(value) or hasattr(value, "__dict__"):
@@ -219,7 +225,7 @@ def snapshot() -> dict[str, Any]:
         train_env.close()
         eval_env.close()
         for algo_name in (*(name for name, algo in ALGOS.items() if algo.runs_on(task_name)), LABELER_AS_POLICY):
-            for labeler in LABELERS:
+            for labeler in filter(functools.partial(labeler_runs_on, task=task_name), LABELERS):
                 cells[f"{task_name}/{algo_name}/{labeler}"] = build_cell(task_name, algo_name, labeler, action_space)
     return {"seed": SEED, "budget": BUDGET, "tasks": tasks, "cells": cells, "mode_runs": mode_runs()}
 

@@ -28,11 +28,13 @@ from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from multiprocessing import get_context
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_icopro.labelers import OracleLabeler
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
@@ -45,6 +47,7 @@ from tasks import (
     TASKS,
     action_noise,
     algo_kwargs,
+    labeler_runs_on,
     labeler_spec,
     make_labeler,
     policy_of,
@@ -149,10 +152,25 @@ class EpsilonBoxExpert:
         return np.asarray(self.expert.act(obs[0], info), dtype=self.space.dtype)
 
 
+class GreedyModel:
+    """A trained model (the ``oracle`` labeler's) playing as a scripted expert does: ``act(observation, info)``."""
+
+    def __init__(self, model: Any) -> None:
+        self.model = model
+
+    def act(self, observation: np.ndarray, info: dict[str, Any]) -> int:
+        return int(self.model.predict(observation, deterministic=True)[0])
+
+
 def labeler_policy(spec: RunSpec, action_space: gym.spaces.Space) -> EpsilonExpert | EpsilonBoxExpert:
-    """The labeler's own policy of a run (:data:`LABELER_AS_POLICY`): its task's expert playing, 30% of its actions
-    random for the ``noisy`` labeler."""
-    expert = TASKS[spec.task].make_expert("policy")
+    """The labeler's own policy of a run (:data:`LABELER_AS_POLICY`): its task's expert playing (the trained oracle,
+    greedy, for the ``oracle`` labeler), 30% of its actions random for the ``noisy`` labeler."""
+    task = TASKS[spec.task]
+    if spec.labeler == "oracle":
+        oracle = make_labeler(task, ALGOS["icopro"], spec.labeler, action_space, spec.seed)
+        expert: Any = GreedyModel(cast(OracleLabeler, oracle).model)
+    else:
+        expert = task.make_expert("policy")
     epsilon = 0.3 if spec.labeler == "noisy" else 0.0
     if isinstance(action_space, gym.spaces.Box):
         return EpsilonBoxExpert(expert, action_space, epsilon, spec.seed)
@@ -338,6 +356,8 @@ def matrix(
         if algo != LABELER_AS_POLICY and not ALGOS[algo].uses_labels and (labeler != labelers[0] or budget != budgets[0]):
             continue
         if algo == LABELER_AS_POLICY and budget != budgets[0]:
+            continue
+        if not labeler_runs_on(labeler, task):
             continue
         specs.append(RunSpec(task, algo, labeler, budget, seed, mode, log_root))
     return specs

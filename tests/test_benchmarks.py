@@ -288,6 +288,36 @@ def test_labels_to_target_sets_targets_below_negative_scores():
     assert ltt.target_share(-162.0, 0.9) == "10% of its size below"
 
 
+def test_the_oracle_labeler_is_the_committed_dqn_and_exists_only_where_one_was_trained():
+    import gymnasium as gym
+    from run import RunSpec, labeler_policy, matrix
+    from stable_baselines3 import DQN
+    from tasks import ORACLE_CHECKPOINTS, TASKS, labeler_spec, make_labeler
+
+    from sb3_icopro.labelers import OracleLabeler
+
+    task = TASKS["highway-fast-20k"]
+    assert ORACLE_CHECKPOINTS[task.name].exists()
+    oracle = make_labeler(task, ALGOS["icopro"], "oracle", gym.spaces.Discrete(5), seed=0)
+    assert isinstance(oracle, OracleLabeler) and isinstance(oracle.model, DQN)
+    assert (oracle.correct_by, oracle.corrections_per_segment) == ("q_diff", 1)
+    # Its own policy plays the DQN's greedy action.
+    env = task.make_env(0, False)
+    observations = env.reset()
+    policy = labeler_policy(RunSpec(task.name, "labeler", "oracle", 1000, 0, "full"), env.action_space)
+    expected = oracle.model.predict(observations[0], deterministic=True)[0]
+    assert policy.act(observations, {}) == int(expected)
+    env.close()
+    with pytest.raises(ValueError, match="No 'oracle' labeler on task 'cartpole-zero'"):
+        labeler_spec(TASKS["cartpole-zero"], ALGOS["icopro"], "oracle", gym.spaces.Discrete(2), seed=0)
+    specs = matrix("full", ["cartpole-zero", "highway-fast-20k"], ["icopro", "labeler"], ["expert", "oracle"], [1000], [0])
+    assert {(spec.task, spec.labeler) for spec in specs} == {
+        ("cartpole-zero", "expert"),
+        ("highway-fast-20k", "expert"),
+        ("highway-fast-20k", "oracle"),
+    }
+
+
 def test_selection_variants_are_icopro_with_a_uniform_share():
     from tasks import ALGOS, SELECTION_VARIANTS
 
@@ -310,8 +340,8 @@ def test_every_cell_builds_what_the_snapshot_says():
     tests/data/benchmark_cells.json`` and say why in the commit. In a process of its own: importing rl-zoo3, as other
     tests do, replaces gymnasium's TimeLimit, which the benchmark's envs never had."""
     snapshot = pathlib.Path(__file__).parent / "data" / "benchmark_cells.json"
-    assert len(json.loads(snapshot.read_text())["cells"]) == 660
-    assert "all 660 cells as in" in run(str(BENCHMARKS / "cells.py"), "--check", str(snapshot))
+    assert len(json.loads(snapshot.read_text())["cells"]) == 683
+    assert "all 683 cells as in" in run(str(BENCHMARKS / "cells.py"), "--check", str(snapshot))
 
 
 # ------------------------------------------------------------------------- the same runs through the command line
@@ -385,14 +415,14 @@ def test_the_train_command_builds_what_the_benchmark_builds(task_name, tmp_path)
     benchmark's run (class, policy, every constructor argument, the labeler), for the same env steps, on the same
     training and evaluation envs (the same seeded rollouts)."""
     import run as harness
-    from tasks import ALGOS, LABELERS, TASKS
+    from tasks import ALGOS, LABELERS, TASKS, labeler_runs_on
 
     task = TASKS[task_name]
     env = task.make_env(0, False)
     action_space = env.action_space
     env.close()
     for algo_name in (name for name, algo in ALGOS.items() if algo.runs_on(task_name)):
-        for labeler in LABELERS:
+        for labeler in (name for name in LABELERS if labeler_runs_on(name, task_name)):
             spec = harness.RunSpec(task_name, algo_name, labeler, 700, 1, "full")
             cls, policy, kwargs = harness.model_arguments(spec, action_space)
             command = harness.train_command(spec, action_space)
@@ -461,7 +491,7 @@ def test_the_documented_train_commands_are_those_of_benchmark_runs():
     import shlex
 
     import run as harness
-    from tasks import ALGOS, LABELERS, TASKS
+    from tasks import ALGOS, LABELERS, TASKS, labeler_runs_on
 
     docs = BENCHMARKS.parent / "docs"
     documented = []
@@ -479,7 +509,8 @@ def test_the_documented_train_commands_are_those_of_benchmark_runs():
         env.close()
         budgets = {task.entry()["max_labels"], 500, 1000}
         algos = [name for name, algo in ALGOS.items() if algo.runs_on(task_name)]
-        for mode, algo, labeler, budget in itertools.product(("full", "long"), algos, LABELERS, budgets):
+        labelers = [name for name in LABELERS if labeler_runs_on(name, task_name)]
+        for mode, algo, labeler, budget in itertools.product(("full", "long"), algos, labelers, budgets):
             command = harness.train_command(harness.RunSpec(task_name, algo, labeler, budget, 0, mode), action_space)
             commands.add(shlex.join(command or []))
     for command in documented:
