@@ -41,14 +41,16 @@ from run import RunSpec, commit_hash, evaluate, model_arguments, write_report
 from tasks import TASKS
 
 
-def expert_states(task_name: str, seed: int, n: int) -> tuple[np.ndarray, np.ndarray, float]:
-    """``n`` states of the expert driving the task's training env, its action in each (integers, or vectors for a
-    continuous task), and its mean true return."""
+def expert_states(
+    task_name: str, seed: int, n: int, expert_settings: dict[str, Any] | None = None
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """``n`` states of the expert (its spec's arguments overridden by ``expert_settings``) driving the task's training
+    env, its action in each (integers, or vectors for a continuous task), and its mean true return."""
     from sb3_icopro.envs import TRUE_REWARD_KEY
 
     task = TASKS[task_name]
     venv = task.make_env(seed, True)
-    expert = task.make_expert("policy")
+    expert = task.make_expert("policy", **(expert_settings or {}))
     observations, actions, returns = [], [], []
     obs = venv.reset()
     info = venv.unwrapped.reset_infos[0]  # type: ignore[attr-defined]
@@ -125,9 +127,9 @@ def accuracy_by_action(predicted: np.ndarray, actions: np.ndarray, model: Any = 
     return shares
 
 
-def with_expert_dimensions(act: Any, task: Any, dimensions: list[int]) -> Any:
+def with_expert_dimensions(act: Any, task: Any, dimensions: list[int], expert_settings: dict[str, Any]) -> Any:
     """``act(obs, info)`` with its Box action's ``dimensions`` replaced by the task's expert's."""
-    expert = task.make_expert("policy")
+    expert = task.make_expert("policy", **expert_settings)
 
     def mixed(obs: Any, info: dict[str, Any]) -> np.ndarray:
         action = np.array(act(obs, info), dtype=np.float32)
@@ -147,12 +149,14 @@ def fit_and_score(
     overrides: dict[str, Any] | None = None,
     held_out: tuple[np.ndarray, np.ndarray] | None = None,
     expert_dimensions: tuple[tuple[int, ...], ...] = (),
+    expert_settings: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """A fresh ICoPro network of the task fitted to the labels by the finetune phase, scored on the true return.
 
     :param expert_dimensions: for Box actions, sets of action dimensions to score again with the expert's own
         action in them and the fit's in the others (``true_return_expert_<dims>``): which dimension's cloning error
         costs the return
+    :param expert_settings: the arguments of the expert's spec that were overridden (``--expert-settings``)
     """
     from stable_baselines3.common.logger import Logger
 
@@ -193,7 +197,7 @@ def fit_and_score(
     true_return, true_std, _ = evaluate(greedy, eval_env, n_episodes)
     mixed: dict[str, float] = {}
     for dimensions in expert_dimensions:
-        policy = with_expert_dimensions(greedy, task, list(dimensions))
+        policy = with_expert_dimensions(greedy, task, list(dimensions), expert_settings or {})
         key = "true_return_expert_" + "_".join(str(d) for d in dimensions)
         mixed[key] = round(evaluate(policy, task.make_env(seed + 10_000, False), n_episodes)[0], 3)
     return {
@@ -230,26 +234,36 @@ def main(argv: list[str] | None = None) -> None:
         metavar="DIMS",
         help="Box actions: also score each fit with the expert's action in these dimensions (e.g. 0 1 0,1)",
     )
+    parser.add_argument(
+        "--expert-settings",
+        type=json.loads,
+        default={},
+        metavar="JSON",
+        help="arguments of the task's expert spec to override, e.g. a continuous expert's gains",
+    )
     parser.add_argument("--out", type=pathlib.Path, default=None)
     args = parser.parse_args(argv)
     expert_dimensions = tuple(tuple(int(d) for d in text.split(",")) for text in args.expert_dimensions)
     th.set_num_threads(1)
     task = TASKS[args.task]
     n_episodes = args.episodes or task.eval_episodes["full"]
-    observations, actions, expert_return = expert_states(args.task, args.seed, max(args.labels) + args.held_out)
+    observations, actions, expert_return = expert_states(
+        args.task, args.seed, max(args.labels) + args.held_out, args.expert_settings
+    )
     held_out = observations[max(args.labels) :], actions[max(args.labels) :]
     observations, actions = observations[: max(args.labels)], actions[: max(args.labels)]
 
     def expert_act(obs: Any, info: dict[str, Any]) -> Any:
         return expert_action(task, expert, obs[0], info)
 
-    expert = task.make_expert("policy")
+    expert = task.make_expert("policy", **args.expert_settings)
     expert_eval, expert_std, _ = evaluate(expert_act, task.make_env(args.seed + 10_000, False), n_episodes)
     report: dict[str, Any] = {
         "task": args.task,
         "seed": args.seed,
         "commit": commit_hash(),
         "evaluation_episodes": n_episodes,
+        "expert_settings": args.expert_settings,
         "expert_true_return": round(expert_eval, 3),
         "expert_true_return_std": round(expert_std, 3),
         "expert_return_while_collecting": round(expert_return, 3),
@@ -274,6 +288,7 @@ def main(argv: list[str] | None = None) -> None:
                     overrides,
                     held_out,
                     expert_dimensions,
+                    args.expert_settings,
                 )
                 fit = {"variant": name, "overrides": given, **fit}
                 print(fit, flush=True)

@@ -141,12 +141,14 @@ class Task:
         frame_stack = entry.get("frame_stack", 1)
         return VecFrameStack(venv, frame_stack) if frame_stack > 1 else venv
 
-    def make_expert(self, role: str = "labeler") -> ScriptedExpert:
+    def make_expert(self, role: str = "labeler", **settings: Any) -> ScriptedExpert:
         """The scripted expert of the task's labeler (the ``model`` of the icopro entry's ``labeler``), in ``role``
-        where it takes one: ``"labeler"`` judges queried steps, ``"policy"`` plays."""
+        where it takes one: ``"labeler"`` judges queried steps, ``"policy"`` plays; ``settings`` override the
+        keyword arguments of its spec (e.g. a controller's gains, for a probe)."""
         spec = self.entry()["labeler"]["kwargs"]["model"]
         if "role" in inspect.signature(import_object(spec["class"])).parameters:
             spec.setdefault("kwargs", {})["role"] = role
+        spec.setdefault("kwargs", {}).update(settings)
         return build_from_spec(spec)
 
 

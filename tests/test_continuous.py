@@ -255,3 +255,38 @@ def test_highway_continuous_lane_offsets_are_the_ego_lane_coordinates_and_leave_
         obs, *_, info = plain.step(action)
         obs_offsets, *_, info_offsets = offsets.step(action)
     assert largest_offset > 0.1  # metres: the push moved it off the centre line, and lat_off followed
+
+
+def test_highway_continuous_expert_gains_set_how_sharply_it_steers():
+    """Off the lane's centre, lower gains steer back more gently; the defaults are highway-env's controller's."""
+    import pathlib
+    import sys
+
+    from sb3_icopro.experts.highway_continuous import KP_HEADING, KP_LATERAL
+
+    config = labeler_config(fast=True)
+    sharp = HighwayContinuousExpert.from_config(config)
+    gentle = HighwayContinuousExpert.from_config(config, lateral_gain=KP_LATERAL / 2, heading_gain=KP_HEADING / 2)
+    assert (sharp.lateral_gain, sharp.heading_gain) == (KP_LATERAL, KP_HEADING)
+    env = make_highway_continuous_env()
+    obs, _ = env.reset(seed=0)
+    for _ in range(3):  # a push to one side, so the car leaves its lane's centre
+        obs, *_ = env.step(np.array([0.0, 0.1], np.float32))
+    lane = current_lane_of(sharp, obs)
+    sharp_steer = sharp.control(obs, lane, 25.0)[1]
+    gentle_steer = gentle.control(obs, lane, 25.0)[1]
+    assert np.sign(gentle_steer) == np.sign(sharp_steer) and 0 < abs(gentle_steer) < abs(sharp_steer)
+    # The benchmark's experts take the same settings (bc_ceiling.py's --expert-settings).
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "benchmarks"))
+    from tasks import TASKS
+
+    built = TASKS["highway-continuous"].make_expert("policy", lateral_gain=0.5)
+    assert built.lateral_gain == 0.5 and built.heading_gain == KP_HEADING
+
+
+def current_lane_of(expert, observation):
+    """The lane index the expert's planner sees the ego car in."""
+    from sb3_icopro.experts.highway import current_lane
+
+    car = expert._ego(observation)
+    return current_lane(car["y"], car["vy"], expert.planner.layout.lanes_count)

@@ -47,12 +47,17 @@ class HighwayContinuousExpert(ScriptedExpert):
     :param steering_range: its steering range (rad)
     :param tolerance: (throttle, steering) differences under which an agent's action counts as the expert's own,
         when it labels: 0.3 is 1.5 m/s^2 of acceleration, 0.1 is 4.5 degrees of steering
+    :param lateral_gain: 1/s, how fast the lateral offset to the target lane's centre is closed (highway-env's
+        ``KP_LATERAL``)
+    :param heading_gain: 1/s, how fast the heading follows its reference (highway-env's ``KP_HEADING``)
     """
 
     planner: HighwayExpert
     acceleration_range: Sequence[float] = ACCELERATION_RANGE
     steering_range: Sequence[float] = STEERING_RANGE
     tolerance: Sequence[float] = (0.3, 0.1)
+    lateral_gain: float = KP_LATERAL
+    heading_gain: float = KP_HEADING
 
     action_dtype = np.float32
 
@@ -108,9 +113,9 @@ class HighwayContinuousExpert(ScriptedExpert):
         car = self._ego(observation)
         speed = car["speed"]
         acceleration = KP_A * (target_speed - speed)
-        lateral_speed = -KP_LATERAL * (car["y"] - LANE_WIDTH * target_lane)
+        lateral_speed = -self.lateral_gain * (car["y"] - LANE_WIDTH * target_lane)
         heading_reference = np.clip(np.arcsin(np.clip(lateral_speed / speed, -1, 1)), -np.pi / 4, np.pi / 4)
-        heading_rate = KP_HEADING * _wrap_to_pi(heading_reference - car["heading"])
+        heading_rate = self.heading_gain * _wrap_to_pi(heading_reference - car["heading"])
         slip = np.arcsin(np.clip(VEHICLE_LENGTH / 2 / speed * heading_rate, -1, 1))
         steering = float(np.arctan(2 * np.tan(slip)))
         return np.array(
