@@ -177,11 +177,15 @@ def labeler_policy(spec: RunSpec, action_space: gym.spaces.Space) -> EpsilonExpe
     return EpsilonExpert(expert, int(action_space.n), epsilon, spec.seed)  # type: ignore[attr-defined]
 
 
-def evaluate(act: Any, venv: Any, n_episodes: int) -> tuple[float, float, float]:
+def evaluate(
+    act: Any, venv: Any, n_episodes: int, episode_ends: list[dict[str, Any]] | None = None
+) -> tuple[float, float, float]:
     """Mean and std of the true return, and mean proxy return, of ``act(obs, info)`` over ``n_episodes``.
 
     ``venv`` holds one env; ``obs`` is its batched observation and ``info`` the info of the step that led to it
     (the reset's info at an episode start).
+
+    :param episode_ends: if given, each episode's ``{"length": steps, "info": its last step's info}`` is appended
     """
     from sb3_icopro.envs import TRUE_REWARD_KEY
 
@@ -191,15 +195,20 @@ def evaluate(act: Any, venv: Any, n_episodes: int) -> tuple[float, float, float]
     reset_infos = venv.unwrapped.reset_infos  # VecFrameStack does not pass them on
     info = reset_infos[0]
     true_return = proxy_return = 0.0
+    length = 0
     while len(true_returns) < n_episodes:
         obs, rewards, dones, infos = venv.step(np.array([act(obs, info)]))
         true_return += float(infos[0][TRUE_REWARD_KEY])
         proxy_return += float(rewards[0])
+        length += 1
         info = reset_infos[0] if dones[0] else infos[0]
         if dones[0]:
             true_returns.append(true_return)
             proxy_returns.append(proxy_return)
+            if episode_ends is not None:
+                episode_ends.append({"length": length, "info": infos[0]})
             true_return = proxy_return = 0.0
+            length = 0
     return float(np.mean(true_returns)), float(np.std(true_returns)), float(np.mean(proxy_returns))
 
 

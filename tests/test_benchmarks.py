@@ -576,3 +576,51 @@ def test_bc_ceiling_fits_box_actions_within_the_label_tolerance(tmp_path):
     assert -2000.0 < fit["true_return"] <= 0.0  # Pendulum's true reward is never positive
     # the expert's torque in the fit's one dimension: the expert itself, the report's expert_true_return
     assert fit["true_return_expert_0"] == pytest.approx(report["expert_true_return"], abs=1e-3)
+
+
+def test_bc_ceiling_labelled_rollout_follows_the_policy_and_labels_with_the_expert():
+    """The states are those the given policy reaches; each label is the expert's action there (DAgger's labels)."""
+    import numpy as np
+    from bc_ceiling import expert_action, expert_states, labelled_rollout
+    from tasks import TASKS
+
+    task = TASKS["pendulum-spin"]
+    expert = task.make_expert("policy")
+    zero = np.zeros(1, dtype=np.float32)
+    states, labels, _, (obs, _) = labelled_rollout(task, expert, task.make_env(0, True), lambda o, i, label: zero, 12)
+    replay = task.make_env(0, True)
+    expected = [replay.reset()[0]] + [replay.step(np.array([zero]))[0][0] for _ in range(12)]
+    np.testing.assert_allclose(states, np.stack(expected[:12]), atol=1e-6)
+    np.testing.assert_allclose(obs[0], expected[12], atol=1e-6)  # where the rollout stopped, to go on from
+    for state, label in zip(states, labels, strict=True):
+        np.testing.assert_allclose(label, expert_action(task, expert, state, {}), atol=1e-6)
+    assert np.abs(labels).max() > 0.1  # the expert does not hold the zero torque the states were reached by
+    # DART's noise changes the states the expert is shown, not what it answers there
+    plain, _, _ = expert_states("pendulum-spin", 0, 30)
+    noisy, noisy_labels, _ = expert_states("pendulum-spin", 0, 30, action_noise=0.5)
+    assert not np.allclose(plain, noisy)
+    for state, label in zip(noisy, noisy_labels, strict=True):
+        np.testing.assert_allclose(label, expert_action(task, expert, state, {}), atol=1e-6)
+    with pytest.raises(ValueError, match="Box action space"):
+        expert_states("cartpole-zero", 0, 5, action_noise=0.1)
+
+
+def test_bc_ceiling_dagger_fit_reports_its_own_states():
+    from bc_ceiling import episode_end_summary, expert_states, fit_and_score
+
+    observations, actions, _ = expert_states("pendulum-spin", 0, 20)
+    fit = fit_and_score("pendulum-spin", 0, observations, actions, 1, overrides={"finetune_max_epochs": 30}, dagger_rounds=1)
+    assert fit["labels"] == 20 and fit["dagger_rounds"] == 1 and len(fit["dagger_rollout_returns"]) == 1
+    assert fit["episode_length"] == 200  # Pendulum ends at its time limit only
+    own = fit["own_states_accuracy"]
+    assert 0.0 <= own["all"] <= 1.0 and 0.0 <= own["mean_distance"] <= 1.0
+    assert "own_states_steering_law" not in fit  # only the highway expert says what its steering responds to
+    with pytest.raises(ValueError, match="dagger_rounds"):
+        fit_and_score("pendulum-spin", 0, observations, actions, 1, dagger_rounds=20)
+    ends = [
+        {"length": 10, "info": {"crashed": True, "rewards": {"on_road_reward": 1.0}}},
+        {"length": 20, "info": {"crashed": False, "rewards": {"on_road_reward": 0.0}}},
+        {"length": 150, "info": {"crashed": False, "rewards": {"on_road_reward": 1.0}}},
+    ]
+    assert episode_end_summary(ends) == {"episode_length": 60.0, "episodes_crashed": 1, "episodes_off_road": 1}
+    assert episode_end_summary([{"length": 5, "info": {}}]) == {"episode_length": 5.0}

@@ -290,3 +290,32 @@ def current_lane_of(expert, observation):
 
     car = expert._ego(observation)
     return current_lane(car["y"], car["vy"], expert.planner.layout.lanes_count)
+
+
+def test_highway_planner_lane_with_and_without_anticipation():
+    """Off its lane's centre and moving sideways, the car is in the lane it heads to, unless the expert is told to
+    plan from the nearest lane (the lead that its labels flip between two lanes on a drifting car's states)."""
+    config = labeler_config(fast=True)
+    anticipating = HighwayContinuousExpert.from_config(config)
+    nearest = HighwayContinuousExpert.from_config(config, anticipate_lane_change=False)
+    assert anticipating.planner.anticipate_lane_change and not nearest.planner.anticipate_lane_change
+    # 0.5 m right of lane 1's centre (4 m): drifting right at 0.5 m/s it heads to lane 2; held still it is in lane 1
+    assert anticipating.planner.lane_of(4.5, 0.5) == 2 and anticipating.planner.lane_of(4.5, 0.0) == 1
+    assert nearest.planner.lane_of(4.5, 0.5) == 1 and nearest.planner.lane_of(5.9, -3.0) == 1
+    assert nearest.planner.lane_of(-3.0, 0.0) == 0 and nearest.planner.lane_of(20.0, 0.0) == 2  # clipped to the road
+
+
+def test_highway_continuous_expert_steering_inputs_are_what_it_steers_back_from():
+    """steering_inputs gives the offset from the target lane and the heading; the steering opposes both."""
+    expert = HighwayContinuousExpert.from_config(labeler_config(fast=True))
+    env = make_highway_continuous_env()
+    obs, info = env.reset(seed=0)
+    for _ in range(3):  # a push to one side
+        obs, *_, info = env.step(np.array([0.0, 0.1], np.float32))
+    offset, heading = expert.steering_inputs(obs, info)
+    target_lane, target_speed = expert.targets(obs, info)
+    car = expert._ego(obs)
+    assert offset == pytest.approx(car["y"] - 4.0 * target_lane) and heading == pytest.approx(car["heading"])
+    assert abs(heading) > 0.01  # the push turned the car
+    steering = expert.control(obs, target_lane, target_speed)[1]
+    assert np.sign(steering) == -np.sign(offset + 15 * heading)  # back towards the lane's centre line

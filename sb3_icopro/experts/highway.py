@@ -149,6 +149,8 @@ class HighwayExpert(ScriptedExpert):
     :param top_speed: never aim above this speed (m/s); ``None`` for the fastest target speed
     :param unseen_speed: when the observation is full (as many cars seen as it has rows), assume a car of this
         speed (m/s) just beyond the farthest one seen, in every lane; ``None`` assumes nothing is hidden
+    :param anticipate_lane_change: plan from the lane the car is heading to when it is off its lane's centre and
+        moving sideways (:func:`current_lane`); ``False``: from the nearest lane, whatever its lateral speed
     """
 
     layout: KinematicsLayout = field(default_factory=KinematicsLayout)
@@ -166,9 +168,17 @@ class HighwayExpert(ScriptedExpert):
     lateral_margin: float = 0.4
     top_speed: float | None = None
     unseen_speed: float | None = None
+    anticipate_lane_change: bool = True
 
     # highway-env's controllers, measured: speed tracks its target with a 0.6 s time constant; a lane change
     # closes the lateral gap by these factors over successive 0.2 s, then by about 0.55 per 0.2 s.
+    def lane_of(self, y: float, vy: float) -> int:
+        """The lane the car at lateral position ``y`` (m) with lateral speed ``vy`` (m/s) is planned from: the one it
+        is heading to (:func:`current_lane`), or the nearest one if not ``anticipate_lane_change``."""
+        if self.anticipate_lane_change:
+            return current_lane(y, vy, self.layout.lanes_count)
+        return int(np.clip(round(y / LANE_WIDTH), 0, self.layout.lanes_count - 1))
+
     _DT = 0.2
     _SPEED_TAU = 0.6
     _LANE_CHANGE_DECAY = (0.83, 0.63, 0.57)
@@ -275,7 +285,7 @@ class HighwayExpert(ScriptedExpert):
         drift = np.where(np.abs(other_vy) > 0.3, np.sign(other_vy) * LANE_WIDTH / 2, 0.0)
         other_target_y = LANE_WIDTH * np.clip(np.round((other_y + drift) / LANE_WIDTH), 0, lanes - 1)
 
-        lane_now = current_lane(ego_y, ego_vy, lanes)
+        lane_now = self.lane_of(ego_y, ego_vy)
 
         n_plans = len(self._plans)
         steps_per_decision = max(1, round(1.0 / (self.policy_frequency * self._DT)))

@@ -18,7 +18,6 @@ from sb3_icopro.experts.highway import (
     SLOWER,
     VEHICLE_LENGTH,
     HighwayExpert,
-    current_lane,
 )
 
 # highway-env's ContinuousAction ranges and ControlledVehicle gains (highway_env.vehicle.controller).
@@ -35,7 +34,7 @@ class HighwayContinuousExpert(ScriptedExpert):
     """Drives highway-env's ``ContinuousAction`` (throttle, steering in [-1, 1]) from the Kinematics observation.
 
     At every step the discrete :class:`HighwayExpert` (``planner``) decides, as if it drove with meta-actions, whether
-    to change lane and whether to speed up or slow down; the target lane is the car's lane (:func:`current_lane`)
+    to change lane and whether to speed up or slow down; the target lane is the car's lane (``planner.lane_of``)
     shifted by that decision and the target speed the next of ``planner.target_speeds`` up or down from the nearest
     one (the nearest one on IDLE). Throttle tracks the speed (``KP_A``), steering the target lane's centre through a
     heading reference, as highway-env's ``ControlledVehicle`` does. The observation must include the ``cos_h`` and
@@ -62,12 +61,18 @@ class HighwayContinuousExpert(ScriptedExpert):
     action_dtype = np.float32
 
     @classmethod
-    def from_config(cls, config: Mapping[str, Any], **kwargs: Any) -> HighwayContinuousExpert:
+    def from_config(
+        cls, config: Mapping[str, Any], anticipate_lane_change: bool = True, **kwargs: Any
+    ) -> HighwayContinuousExpert:
         """A driver for the env configured by ``config`` (``env.unwrapped.config``, or
         :func:`~sb3_icopro.envs.highway.labeler_config` for the reward to pursue); ``kwargs`` override.
 
         The planner reads the same config with meta-actions (target speeds 19, 20, ..., 30 m/s) at one decision a
         second; the ranges are those of the config's ``ContinuousAction``.
+
+        :param anticipate_lane_change: the planner's (:class:`HighwayExpert`): off its lane's centre and moving
+            sideways, the car is in the lane it heads to, so a drift of 0.3 m at 0.3 m/s becomes a lane change;
+            ``False``: the car is in its nearest lane
         """
         action = dict(config.get("action", {}))
         settings: dict[str, Any] = {}
@@ -76,7 +81,7 @@ class HighwayContinuousExpert(ScriptedExpert):
             settings["steering_range"] = tuple(action.get("steering_range") or STEERING_RANGE)
             action = {"type": "DiscreteMetaAction", "target_speeds": list(TARGET_SPEEDS)}
         planner_config = {**config, "action": action, "policy_frequency": 1}
-        settings["planner"] = HighwayExpert.from_config(planner_config)
+        settings["planner"] = HighwayExpert.from_config(planner_config, anticipate_lane_change=anticipate_lane_change)
         settings.update(kwargs)
         return cls(**settings)
 
@@ -101,11 +106,18 @@ class HighwayContinuousExpert(ScriptedExpert):
         """(target lane index, target speed in m/s): the planner's meta-action, applied to the car's lane and speed."""
         meta = self.planner.act(observation, info)
         car = self._ego(observation)
-        lane = current_lane(car["y"], car["vy"], self.planner.layout.lanes_count)
+        lane = self.planner.lane_of(car["y"], car["vy"])
         target_lane = int(np.clip(lane + (meta == LANE_RIGHT) - (meta == LANE_LEFT), 0, self.planner.layout.lanes_count - 1))
         speeds = np.asarray(sorted(self.planner.target_speeds))
         index = int(np.argmin(np.abs(speeds - car["speed"]))) + (meta == FASTER) - (meta == SLOWER)
         return target_lane, float(speeds[int(np.clip(index, 0, len(speeds) - 1))])
+
+    def steering_inputs(self, observation: np.ndarray, info: Mapping[str, Any]) -> tuple[float, float]:
+        """What the steering responds to: the car's lateral offset from its target lane's centre (m) and its heading
+        (rad); near the centre line the steering is about linear in the two (benchmarks/bc_ceiling.py fits it)."""
+        target_lane, _ = self.targets(observation, info)
+        car = self._ego(observation)
+        return car["y"] - LANE_WIDTH * target_lane, car["heading"]
 
     def control(self, observation: np.ndarray, target_lane: int, target_speed: float) -> np.ndarray:
         """(throttle, steering) in [-1, 1] that take the car towards ``target_speed`` (m/s) and the centre of lane
