@@ -158,8 +158,9 @@ class GreedyModel:
     def __init__(self, model: Any) -> None:
         self.model = model
 
-    def act(self, observation: np.ndarray, info: dict[str, Any]) -> int:
-        return int(self.model.predict(observation, deterministic=True)[0])
+    def act(self, observation: np.ndarray, info: dict[str, Any]) -> Any:
+        action = self.model.predict(observation, deterministic=True)[0]
+        return np.asarray(action, dtype=np.float32) if isinstance(self.model.action_space, gym.spaces.Box) else int(action)
 
 
 def labeler_policy(spec: RunSpec, action_space: gym.spaces.Space) -> EpsilonExpert | EpsilonBoxExpert:
@@ -167,7 +168,8 @@ def labeler_policy(spec: RunSpec, action_space: gym.spaces.Space) -> EpsilonExpe
     greedy, for the ``oracle`` labeler), 30% of its actions random for the ``noisy`` labeler."""
     task = TASKS[spec.task]
     if spec.labeler == "oracle":
-        oracle = make_labeler(task, ALGOS["icopro"], spec.labeler, action_space, spec.seed)
+        algo = ALGOS["icopro-sac" if isinstance(action_space, gym.spaces.Box) else "icopro"]
+        oracle = make_labeler(task, algo, spec.labeler, action_space, spec.seed)
         expert: Any = GreedyModel(cast(OracleLabeler, oracle).model)
     else:
         expert = task.make_expert("policy")

@@ -325,10 +325,20 @@ ALGORITHM_NAMES = (*ALGOS, LABELER_AS_POLICY)
 
 
 LABELERS = ("expert", "noisy", "expert-earliest", "expert-3", "expert-all", "oracle")
-# The trained oracles of the ``oracle`` labeler, by task: SB3 DQNs trained on the task's env with the true reward as
+# The trained oracles of the ``oracle`` labeler, by task: SB3 models trained on the task's env with the true reward as
 # the reward (how: benchmarks/oracles/README.md). Committed, so that the runs that use them are reproducible.
 ORACLES = pathlib.Path(__file__).resolve().parent / "oracles"
-ORACLE_CHECKPOINTS = {"highway-fast-20k": ORACLES / "highway_fast_20k_dqn.zip"}
+ORACLE_CHECKPOINTS = {
+    "highway-fast-20k": ORACLES / "highway_fast_20k_dqn.zip",
+    "highway-continuous": ORACLES / "highway_continuous_sac.zip",
+}
+# How each oracle labels (``OracleLabeler.from_checkpoint``'s arguments besides the path): a DQN corrects one state a
+# segment, where its Q-values differ most (the reference's rule); a SAC, as the task's scripted expert does, every
+# state where its action is farther than the expert's tolerance from the agent's.
+ORACLE_SETTINGS: dict[str, dict[str, Any]] = {
+    "highway-fast-20k": {"algo": "dqn", "corrections_per_segment": 1},
+    "highway-continuous": {"algo": "sac", "corrections_per_segment": None, "tolerance": [0.3, 0.1]},
+}
 
 
 def labeler_runs_on(name: str, task: str) -> bool:
@@ -346,16 +356,16 @@ def labeler_spec(task: Task, algo: Algo, name: str, action_space: gym.spaces.Spa
     random (uniform over the actions, or in the Box); ``expert-earliest``: the expert correcting the earliest
     disagreement (sb3-icopro 0.1's rule for scripted experts); ``expert-3``: the expert correcting up to three states
     per segment (the three largest value gaps); ``expert-all``: the expert correcting every state of a segment where
-    it disagrees; ``oracle``: a DQN trained on the true reward (:data:`ORACLE_CHECKPOINTS`, on the tasks that have
-    one) instead of the scripted expert, one correction per segment where its Q-values differ most (the reference's
-    labeler).
+    it disagrees; ``oracle``: a model trained on the true reward (:data:`ORACLE_CHECKPOINTS`, on the tasks that have
+    one) instead of the scripted expert, labelling as :data:`ORACLE_SETTINGS` says (a DQN: one correction per
+    segment where its Q-values differ most, the reference's labeler).
     """
     if name not in LABELERS:
         raise ValueError(f"Unknown labeler {name!r}: expected one of {LABELERS}")
     if not labeler_runs_on(name, task.name):
         raise ValueError(f"No {name!r} labeler on task {task.name!r}: oracles are trained for {sorted(ORACLE_CHECKPOINTS)}")
     if name == "oracle":
-        kwargs = {"path": str(ORACLE_CHECKPOINTS[task.name]), "algo": "dqn", "corrections_per_segment": 1}
+        kwargs = {"path": str(ORACLE_CHECKPOINTS[task.name]), **ORACLE_SETTINGS[task.name]}
         return {"class": "sb3_icopro.labelers.OracleLabeler", "method": "from_checkpoint", "kwargs": kwargs}
     spec = task.entry(algo.config)["labeler"]
     if name == "expert-3":

@@ -318,6 +318,30 @@ def test_the_oracle_labeler_is_the_committed_dqn_and_exists_only_where_one_was_t
     }
 
 
+def test_the_continuous_oracle_is_the_committed_sac_correcting_beyond_the_experts_tolerance():
+    import gymnasium as gym
+    import numpy as np
+    from run import RunSpec, labeler_policy
+    from stable_baselines3 import SAC
+    from tasks import ORACLE_CHECKPOINTS, TASKS, make_labeler
+
+    from sb3_icopro.labelers import OracleLabeler
+
+    task = TASKS["highway-continuous"]
+    assert ORACLE_CHECKPOINTS[task.name].exists()
+    box = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+    oracle = make_labeler(task, ALGOS["icopro-sac"], "oracle", box, seed=0)
+    assert isinstance(oracle, OracleLabeler) and isinstance(oracle.model, SAC)
+    assert oracle.corrections_per_segment is None  # every disagreement, as the task's expert labels
+    np.testing.assert_allclose(oracle.tolerance, [0.3, 0.1])  # the scripted expert's own tolerance
+    env = task.make_env(0, False)
+    observations = env.reset()
+    policy = labeler_policy(RunSpec(task.name, "labeler", "oracle", 1000, 0, "full"), env.action_space)
+    expected = oracle.model.predict(observations[0], deterministic=True)[0]
+    np.testing.assert_allclose(policy.act(observations, {}), expected, atol=1e-6)
+    env.close()
+
+
 def test_selection_variants_are_icopro_with_a_uniform_share():
     from tasks import ALGOS, SELECTION_VARIANTS
 
@@ -340,8 +364,8 @@ def test_every_cell_builds_what_the_snapshot_says():
     tests/data/benchmark_cells.json`` and say why in the commit. In a process of its own: importing rl-zoo3, as other
     tests do, replaces gymnasium's TimeLimit, which the benchmark's envs never had."""
     snapshot = pathlib.Path(__file__).parent / "data" / "benchmark_cells.json"
-    assert len(json.loads(snapshot.read_text())["cells"]) == 683
-    assert "all 683 cells as in" in run(str(BENCHMARKS / "cells.py"), "--check", str(snapshot))
+    assert len(json.loads(snapshot.read_text())["cells"]) == 696
+    assert "all 696 cells as in" in run(str(BENCHMARKS / "cells.py"), "--check", str(snapshot))
 
 
 # ------------------------------------------------------------------------- the same runs through the command line
