@@ -20,7 +20,13 @@ the mean distance (``action_distance``, a share of the action range) to the expe
 states, frozen: does the scale of the inputs limit what the network learns from few labels?
 ``--variant NAME '{"key": value}'`` fits once more with ICoPro's arguments changed (e.g. the finetune target, the
 network's ``policy_kwargs``). Every fit reports its accuracy per action on its own labels and on 2,000 held-out
-states of the expert (those after the fitted ones), beside its true return.
+states of the expert (those after the fitted ones), beside its true return, how its evaluation episodes ended
+(crashes and leaving the road, where the env says), and its distance to the expert's action on the states its own
+policy meets (with the highway expert: how its steering depends on the lateral offset and heading there).
+
+Where the labels lie: ``--action-noise STD`` collects the expert's states with Gaussian noise on its actions (DART;
+Box actions); ``--dagger-rounds K`` spends K parts of each fit's labels on states of its own policy, labelled by
+the expert and fitted in rounds (DAgger), the labelling that ICoPro's corrections approximate.
 """
 
 from __future__ import annotations
