@@ -281,20 +281,17 @@ def fit_and_score(
         return np.asarray(model.predict(transform(states), deterministic=True)[0])
 
     expert = task.make_expert("policy", **(expert_settings or {}))
-    rollout_env, reached, fit_returns = task.make_env(seed + 1, True), None, []
+    rollout_env = task.make_env(seed + 1, True) if dagger_rounds else None
+    states, labels, reached, fit_returns = observations, actions, None, []  # the first fit's: the expert's states
     start = time.perf_counter()
     for round_ in range(dagger_rounds + 1):
-        if round_ > 0:
+        if round_ > 0:  # DAgger: the states the last fit's own policy meets, labelled by the expert
             states, labels, returns, reached = labelled_rollout(
                 task, expert, rollout_env, lambda obs, info, label: greedy(obs, info), per_round, reached
             )
             fit_returns.append(round(float(np.mean(returns)), 3) if returns else None)
             observations, actions = np.concatenate([observations, states]), np.concatenate([actions, labels])
-        model.labeled_buffer.add(
-            transform(observations[-per_round:] if round_ else observations),
-            actions[-per_round:] if round_ else actions,
-            is_correction=np.ones(per_round if round_ else len(actions), dtype=bool),
-        )
+        model.labeled_buffer.add(transform(states), labels, is_correction=np.ones(len(labels), dtype=bool))
         model.finetune_phase()
     fit_seconds = time.perf_counter() - start
     values = model.logger.name_to_value

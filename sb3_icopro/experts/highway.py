@@ -172,17 +172,15 @@ class HighwayExpert(ScriptedExpert):
 
     # highway-env's controllers, measured: speed tracks its target with a 0.6 s time constant; a lane change
     # closes the lateral gap by these factors over successive 0.2 s, then by about 0.55 per 0.2 s.
-    def lane_of(self, y: float, vy: float) -> int:
-        """The lane the car at lateral position ``y`` (m) with lateral speed ``vy`` (m/s) is planned from: the one it
-        is heading to (:func:`current_lane`), or the nearest one if not ``anticipate_lane_change``."""
-        if self.anticipate_lane_change:
-            return current_lane(y, vy, self.layout.lanes_count)
-        return int(np.clip(round(y / LANE_WIDTH), 0, self.layout.lanes_count - 1))
-
     _DT = 0.2
     _SPEED_TAU = 0.6
     _LANE_CHANGE_DECAY = (0.83, 0.63, 0.57)
     _LATERAL_DECAY = 0.55
+
+    def lane_of(self, y: float, vy: float) -> int:
+        """The lane the car at lateral position ``y`` (m) with lateral speed ``vy`` (m/s) is planned from: the one it
+        is heading to (:func:`current_lane`), or the nearest one if not ``anticipate_lane_change``."""
+        return current_lane(y, vy if self.anticipate_lane_change else 0.0, self.layout.lanes_count)
 
     @classmethod
     def from_config(cls, config: Mapping[str, Any], **kwargs: Any) -> HighwayExpert:
