@@ -14,7 +14,7 @@ from sb3_icopro.common.corrective import PropagationBatch
 from sb3_icopro.common.labeled_buffer import LabeledBuffer
 from sb3_icopro.common.replay import transitions_at
 from sb3_icopro.labelers import Correction
-from sb3_icopro.labelers.base import InvalidCorrectionError, Query, validate_corrections
+from sb3_icopro.labels.types import InvalidCorrectionError, Query, validate_corrections
 
 
 class GoToTarget(gym.Env):

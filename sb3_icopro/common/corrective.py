@@ -42,7 +42,7 @@ from sb3_icopro.common.query_selection import QuerySelection, QuerySelector, Seg
 from sb3_icopro.common.recorder import IterationRecorder, display_action_names
 from sb3_icopro.common.replay import observations_at, transitions_at
 from sb3_icopro.common.segments import SEGMENT_ALIGNMENTS, Segment, SegmentAlignment, cut_segments
-from sb3_icopro.labelers.base import Correction, Labeler, LabelSink, Query, validate_corrections
+from sb3_icopro.labels.types import Correction, Labeler, LabelSink, Query, validate_corrections
 
 SelfCorrectiveAlgorithm = TypeVar("SelfCorrectiveAlgorithm", bound="CorrectiveAlgorithm")
 

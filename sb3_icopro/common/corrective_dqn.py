@@ -34,7 +34,7 @@ from sb3_icopro.common.policies import DUELING_POLICY_ALIASES
 from sb3_icopro.common.query_selection import QuerySelection
 from sb3_icopro.common.recorder import action_names_of
 from sb3_icopro.common.segments import SegmentAlignment
-from sb3_icopro.labelers.base import Labeler, LabelSink
+from sb3_icopro.labels.types import Labeler, LabelSink
 
 __all__ = [
     "DEFAULT_STEPS_PER_ITERATION",

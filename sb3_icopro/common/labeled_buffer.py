@@ -24,7 +24,7 @@ from stable_baselines3.common.preprocessing import get_obs_shape
 from stable_baselines3.common.utils import get_device, obs_as_tensor
 from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_icopro.labelers.base import Observation, observation_length
+from sb3_icopro.labels.types import Observation, observation_length
 
 SCHEMA_VERSION = 1
 _META_KEY = "__meta__"

@@ -48,7 +48,7 @@ from sb3_icopro.common.losses import action_distance, td_targets
 from sb3_icopro.common.policies import DuelingHead
 from sb3_icopro.common.replay import observations_at, transitions_at
 from sb3_icopro.common.segments import Segment
-from sb3_icopro.labelers.base import Query
+from sb3_icopro.labels.types import Query
 
 if TYPE_CHECKING:
     from sb3_icopro.common.corrective_dqn import CorrectiveDQN

@@ -20,7 +20,7 @@ from sb3_icopro.common.corrective_actor_critic import CorrectiveActorCritic, Lab
 from sb3_icopro.common.losses import action_distance, actor_label_loss, critic_margin_loss, unsquashed_label_loss
 from sb3_icopro.common.query_selection import QuerySelection
 from sb3_icopro.common.segments import SegmentAlignment
-from sb3_icopro.labelers.base import Labeler, LabelSink
+from sb3_icopro.labels.types import Labeler, LabelSink
 
 LABEL_LOSS_SPACES = ("squashed", "unsquashed")
 

@@ -1,14 +1,5 @@
 """Labelers: where corrective actions come from."""
 
-from sb3_icopro.labelers.base import (
-    Correction,
-    InvalidCorrectionError,
-    Labeler,
-    LabelSink,
-    Query,
-    is_continuous,
-    validate_corrections,
-)
 from sb3_icopro.labelers.callback import LabelerCallback
 from sb3_icopro.labelers.imperfect import BudgetedLabeler, LabelerWrapper, NoisyLabeler, PartialLabeler, labels_added_by
 from sb3_icopro.labelers.oracle import OracleLabeler, algorithm_class, q_values_of
@@ -23,6 +14,15 @@ from sb3_icopro.labelers.store import (
     StoredAnswer,
     StoredLabel,
     load_labels,
+)
+from sb3_icopro.labels.types import (
+    Correction,
+    InvalidCorrectionError,
+    Labeler,
+    LabelSink,
+    Query,
+    is_continuous,
+    validate_corrections,
 )
 
 __all__ = [

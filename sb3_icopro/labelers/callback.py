@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_icopro.labelers.base import Labeler
+from sb3_icopro.labels.types import Labeler
 
 
 class LabelerCallback(BaseCallback):

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 import numpy as np
 from gymnasium import spaces
 
-from sb3_icopro.labelers.base import Action, Correction, InvalidCorrectionError, Labeler, Query
+from sb3_icopro.labels.types import Action, Correction, InvalidCorrectionError, Labeler, Query
 
 logger = logging.getLogger(__name__)
 

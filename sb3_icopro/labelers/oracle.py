@@ -13,7 +13,7 @@ import torch as th
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_icopro.experts.base import ScriptedExpert
-from sb3_icopro.labelers.base import Correction, Labeler, Query, is_continuous
+from sb3_icopro.labels.types import Correction, Labeler, Query, is_continuous
 
 
 class Predictor(Protocol):

@@ -23,7 +23,6 @@ from typing import Any
 
 import numpy as np
 
-from sb3_icopro.labelers.base import Correction, Observation, Query
 from sb3_icopro.labelers.pages import PageFormatError, SQLitePages, Value
 from sb3_icopro.labelers.store import (
     LabelStore,
@@ -33,6 +32,7 @@ from sb3_icopro.labelers.store import (
     decode_answer,
     decode_array,
 )
+from sb3_icopro.labels.types import Correction, Observation, Query
 
 logger = logging.getLogger(__name__)
 

@@ -1,7 +1,7 @@
 """A durable label store: every answer is on disk before the algorithm uses it.
 
 One SQLite file holds the answers of any number of runs. :class:`LabelStore` implements
-:class:`~sb3_icopro.labelers.base.LabelSink`, so ``ICoPro(..., label_store=LabelStore("labels.sqlite"))`` persists
+:class:`~sb3_icopro.labels.types.LabelSink`, so ``ICoPro(..., label_store=LabelStore("labels.sqlite"))`` persists
 each batch of answers (one transaction, ``synchronous=FULL``: :meth:`LabelStore.record` returns only once the
 batch is on disk) after validation and before the labels enter the labeled buffer.
 
@@ -44,7 +44,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from sb3_icopro.labelers.base import Correction, Observation, Query, is_continuous
+from sb3_icopro.labels.types import Correction, Observation, Query, is_continuous
 
 if TYPE_CHECKING:
     from sb3_icopro.labelers.salvage import SalvageReport

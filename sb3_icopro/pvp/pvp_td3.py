@@ -18,7 +18,7 @@ from sb3_icopro.common.corrective_actor_critic import CorrectiveActorCritic, Lab
 from sb3_icopro.common.losses import proxy_value_loss
 from sb3_icopro.common.query_selection import QuerySelection
 from sb3_icopro.common.segments import SegmentAlignment
-from sb3_icopro.labelers.base import Labeler, LabelSink
+from sb3_icopro.labels.types import Labeler, LabelSink
 
 
 class PVPTD3(CorrectiveActorCritic, TD3):

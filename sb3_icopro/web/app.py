@@ -26,7 +26,7 @@ try:
 except ImportError as error:  # pragma: no cover - depends on the install
     raise ImportError("The web labeler needs FastAPI and uvicorn: pip install 'sb3-icopro[web]'") from error
 
-from sb3_icopro.labelers.base import Correction
+from sb3_icopro.labels.types import Correction
 from sb3_icopro.web.batch import action_json
 from sb3_icopro.web.state import LabelingState, SubmitError, answer_kind, labels_of, selection_json
 

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from sb3_icopro.labelers.base import Action, Query, is_continuous
+from sb3_icopro.labels.types import Action, Query, is_continuous
 from sb3_icopro.web.frames import encode_png
 
 BATCH_FORMAT = "sb3_icopro.web.batch/1"

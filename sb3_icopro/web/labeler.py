@@ -12,8 +12,8 @@ from typing import Any
 
 from gymnasium import spaces
 
-from sb3_icopro.labelers.base import Correction, Labeler, Query, is_continuous
 from sb3_icopro.labelers.store import LabelStore
+from sb3_icopro.labels.types import Correction, Labeler, Query, is_continuous
 from sb3_icopro.web.app import MAX_BODY_BYTES, create_app, new_token
 from sb3_icopro.web.batch import PendingBatch, remove_batch
 from sb3_icopro.web.server import LOCALHOST, BackgroundServer, url_of

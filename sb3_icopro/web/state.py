@@ -21,8 +21,8 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from sb3_icopro.labelers.base import Correction, InvalidCorrectionError, Query, validate_corrections
 from sb3_icopro.labelers.store import LabelStore, LabelStoreConflictError, LabelStoreError, StoredAnswer
+from sb3_icopro.labels.types import Correction, InvalidCorrectionError, Query, validate_corrections
 from sb3_icopro.web.batch import BatchFormatError, PendingBatch, action_json, action_names_for
 
 logger = logging.getLogger(__name__)

@@ -1,0 +1,30 @@
+"""The labels data layer: what crosses module boundaries (queries, corrections, the labeler contract).
+
+The store (:mod:`sb3_icopro.labels.store`) and its salvage live here too, imported only by those who use them.
+"""
+
+from sb3_icopro.labels.types import (
+    Action,
+    Correction,
+    InvalidCorrectionError,
+    Labeler,
+    LabelSink,
+    Observation,
+    Query,
+    is_continuous,
+    observation_length,
+    validate_corrections,
+)
+
+__all__ = [
+    "Action",
+    "Correction",
+    "InvalidCorrectionError",
+    "LabelSink",
+    "Labeler",
+    "Observation",
+    "Query",
+    "is_continuous",
+    "observation_length",
+    "validate_corrections",
+]
