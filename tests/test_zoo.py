@@ -434,3 +434,43 @@ def test_training_closes_the_labeler(tmp_path):
     manager.n_timesteps, manager.log_interval = 400, -1  # the command line's defaults for these
     manager.learn(model)
     assert ClosingLabeler.closed == 1 and model.iteration == 2
+
+
+def test_trial_id_0_loads_the_first_trial_of_a_study(tmp_path):
+    """rl-zoo3 skips ``--trial-id 0`` (it tests ``self.trial_id``); the package's manager loads it, and ``-params``
+    still override the trial."""
+    import argparse
+
+    import optuna
+
+    from sb3_icopro.zoo.experiment import ICoProExperimentManager
+
+    storage = f"sqlite:///{tmp_path / 'study.db'}"
+    study = optuna.create_study(storage=storage, study_name="s", direction="maximize")
+    distributions = {
+        "margin": optuna.distributions.FloatDistribution(0.01, 1.0),
+        "steps_per_iteration": optuna.distributions.IntDistribution(100, 1000),
+    }
+    study.add_trial(
+        optuna.trial.create_trial(params={"margin": 0.37, "steps_per_iteration": 321}, distributions=distributions, value=1.0)
+    )
+
+    def hyperparameters(trial_id, custom=None):
+        manager = ICoProExperimentManager(
+            argparse.Namespace(),
+            "icopro",
+            "sb3_icopro/CartPoleZeroProxy-v1",
+            str(tmp_path / "logs"),
+            storage=storage,
+            study_name="s",
+            trial_id=trial_id,
+            hyperparams=custom,
+        )
+        return manager.read_hyperparameters()
+
+    hyperparams, saved = hyperparameters(0)
+    assert hyperparams["margin"] == saved["margin"] == 0.37 and hyperparams["steps_per_iteration"] == 321
+    hyperparams, _ = hyperparameters(0, custom={"margin": 0.5})
+    assert hyperparams["margin"] == 0.5 and hyperparams["steps_per_iteration"] == 321
+    default, _ = hyperparameters(None)
+    assert default.get("margin") != 0.37 and default.get("steps_per_iteration") != 321

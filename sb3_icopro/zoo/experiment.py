@@ -23,6 +23,7 @@ What it adds:
 from __future__ import annotations
 
 import contextlib
+from collections import OrderedDict
 from collections.abc import Callable, Iterator, MutableMapping
 from typing import Any
 
@@ -100,6 +101,17 @@ class ICoProExperimentManager(ExperimentManager):
                 "as sb3_icopro.zoo.optimize does for its algorithms"
             )
         self.eval_env_wrapper: Callable | None = None
+
+    def read_hyperparameters(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        """rl-zoo3's hyperparameters, with ``--trial-id 0`` loaded too (rl-zoo3 tests ``self.trial_id``, so it skips
+        trial 0); the command line's ``-params`` still take precedence over the trial's."""
+        hyperparams, saved_hyperparams = super().read_hyperparameters()
+        if self.storage and self.study_name and self.trial_id == 0:
+            print("Loading trial 0 from Optuna study...")
+            hyperparams.update(self.load_trial(self.storage, self.study_name, 0))
+            hyperparams.update(self.custom_hyperparams or {})
+            saved_hyperparams = OrderedDict((key, hyperparams[key]) for key in sorted(hyperparams))
+        return hyperparams, saved_hyperparams
 
     def _preprocess_hyperparams(
         self, hyperparams: dict[str, Any]
