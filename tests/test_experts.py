@@ -235,3 +235,16 @@ def test_oracle_over_pong_expert_in_icopro_queries():
         wanted = [expert.act(None, info) for info in infos]  # type: ignore[arg-type]
         expected = {step: action for step, action in enumerate(wanted) if action != query.actions[step]}
         assert dict(answer.actions) == expected
+
+
+def test_a_highway_driver_built_for_another_layout_says_how_to_build_it():
+    """``HighwayExpert()`` reads highway-env's default 5 features; the package's envs observe 7: the error names
+    ``from_env`` instead of failing inside numpy."""
+    expert = HighwayExpert()
+    observation = np.zeros((5, 7), dtype=np.float32)  # sb3_icopro/HighwayFastProxy-v0's Kinematics observation
+    with pytest.raises(ValueError, match=r"5 vehicles x 5 features \(25 values\), got 35.*from_env"):
+        expert.predict(observation)
+    with pytest.raises(ValueError, match="from_env"):
+        expert.action_values(observation, {})
+    layout = KinematicsLayout(features=("presence", "x", "y", "vx", "vy", "cos_h", "sin_h"))
+    assert HighwayExpert(layout=layout).predict(np.stack([observation, observation]))[0].shape == (2,)

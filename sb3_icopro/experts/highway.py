@@ -101,8 +101,23 @@ class KinematicsLayout:
             "vy": (-2.0 * MAX_SPEED, 2.0 * MAX_SPEED),
         }
 
+    @property
+    def size(self) -> int:
+        """The number of values of one observation: vehicles x features."""
+        return self.vehicles_count * len(self.features)
+
+    def check_size(self, size: int, single: bool = True) -> None:
+        """Fail with a message that says how to build the driver when observations do not have this layout."""
+        if (size != self.size) if single else (size % self.size != 0):
+            raise ValueError(
+                f"This highway driver reads observations of {self.vehicles_count} vehicles x {len(self.features)} "
+                f"features ({self.size} values), got {size}: build it from the env it drives, "
+                "HighwayExpert.from_env(env) or HighwayExpert.from_config(env.unwrapped.config)"
+            )
+
     def decode(self, observation: np.ndarray) -> dict[str, np.ndarray]:
         """Feature name -> (vehicles_count,) values in metres and m/s; other vehicles relative to the ego one."""
+        self.check_size(np.size(observation))
         rows = np.asarray(observation, dtype=np.float64).reshape(self.vehicles_count, len(self.features))
         values = {name: rows[:, index].copy() for index, name in enumerate(self.features)}
         if self.normalize:
@@ -213,7 +228,8 @@ class HighwayExpert(ScriptedExpert):
 
     def split_rows(self, observation: np.ndarray) -> tuple[np.ndarray, bool]:
         """A single observation is ``(vehicles, features)`` or flat; a batch is any stack of them."""
-        single = self.layout.vehicles_count * len(self.layout.features)
+        single = self.layout.size
+        self.layout.check_size(observation.size, single=False)
         return observation.reshape(-1, single), observation.size == single
 
     def __post_init__(self) -> None:
