@@ -41,7 +41,8 @@ autodoc_default_options = {"members": True, "show-inheritance": True}
 viewcode_follow_imported_members = False
 
 # Pages that link to Markdown files outside docs/ (right on GitHub) link to the docs page that includes that file.
-PAGES_OF_OUTSIDE_FILES = {"../benchmarks/README.md": "benchmarks.md"}
+# The pages under results/ are one folder deeper.
+PAGES_OF_OUTSIDE_FILES = {"../benchmarks/README.md": "benchmarks.md", "../../benchmarks/README.md": "../benchmarks.md"}
 
 
 def link_pages_of_outside_files(app: object, docname: str, source: list[str]) -> None:
