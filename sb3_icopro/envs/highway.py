@@ -291,7 +291,6 @@ def make_highway_continuous_env(
     :param render_mode: highway-env's render mode
     :param lane_offsets: each vehicle's row also has :data:`LANE_OFFSET_FEATURES` (5 x 9 floats): its lateral
         offset from its lane's centre (m) and its heading relative to the lane (rad), which lane keeping steers by
-        (they did not help a cloned policy steer: docs/results.md, "Continuous actions")
     """
     import highway_env  # noqa: F401  (registers highway-fast-v0)
 

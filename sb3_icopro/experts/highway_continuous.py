@@ -114,7 +114,7 @@ class HighwayContinuousExpert(ScriptedExpert):
 
     def steering_inputs(self, observation: np.ndarray, info: Mapping[str, Any]) -> tuple[float, float]:
         """What the steering responds to: the car's lateral offset from its target lane's centre (m) and its heading
-        (rad); near the centre line the steering is about linear in the two (benchmarks/bc_ceiling.py fits it)."""
+        (rad); near the centre line the steering is about linear in the two (benchmarks/studies/bc_ceiling.py fits it)."""
         target_lane, _ = self.targets(observation, info)
         car = self._ego(observation)
         return car["y"] - LANE_WIDTH * target_lane, car["heading"]
