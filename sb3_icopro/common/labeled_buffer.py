@@ -12,10 +12,11 @@ from __future__ import annotations
 
 import io
 import json
+import logging
 import os
 import pathlib
-from collections.abc import Iterator
-from typing import Any
+from collections.abc import Iterator, Mapping
+from typing import Any, cast
 
 import numpy as np
 import torch as th
@@ -24,7 +25,7 @@ from stable_baselines3.common.preprocessing import get_obs_shape
 from stable_baselines3.common.utils import get_device, obs_as_tensor
 from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_icopro.labels.types import Observation, observation_length
+from sb3_icopro.labels.types import LabelSource, Observation, StoredLabel, observation_length
 
 SCHEMA_VERSION = 1
 _META_KEY = "__meta__"
@@ -347,3 +348,58 @@ class LabeledBuffer:
         if not path.exists():
             raise FileNotFoundError(f"No labeled buffer at {path}")
         self.load_bytes(path.read_bytes(), source=str(path))
+
+
+logger = logging.getLogger(__name__)
+
+
+def load_labels(store: LabelSource, model: Any, run_id: str | None = None) -> int:
+    """Append the labels of a store to ``model.labeled_buffer`` (labels of one run pretrain another).
+
+    The labels are not linked to transitions of the model's replay buffer, and do not count against its
+    ``max_labels``. The store holds the observations the labeler saw, as the env gave them (before any
+    ``VecNormalize``: the model normalises them with its own statistics when it samples them); the model must use
+    the same wrappers otherwise (frame stack, channel order) as the run that recorded them.
+
+    :param store: where the labels are: a :class:`~sb3_icopro.labels.store.LabelStore`
+    :param model: an :class:`~sb3_icopro.ICoPro` model (anything with a ``labeled_buffer``)
+    :param run_id: only this run's labels; ``None`` for all
+    :return: the number of labels added
+    :raises ValueError: when the labels do not fit in the buffer, or their observations are not the model's shape
+    """
+    buffer = model.labeled_buffer
+    groups: dict[tuple[str, int, int], list[StoredLabel]] = {}
+    for label in store.labels(run_id):
+        groups.setdefault((label.run_id, label.iteration, label.segment_index), []).append(label)
+    n_new = sum(len(labels) for labels in groups.values())
+    if len(buffer) + n_new > buffer.capacity:
+        raise ValueError(f"{n_new} stored labels do not fit in the labeled buffer ({len(buffer)} of {buffer.capacity} used)")
+    expected = _observation_shapes(buffer.observations)
+    for labels in groups.values():
+        got = _observation_shapes(labels[0].observation, batched=False)
+        if got != expected:
+            raise ValueError(f"{store.path}: stored observations have shape {got}, the model's are {expected}")
+        observations: Observation
+        if isinstance(expected, dict):
+            states = [cast(dict[str, np.ndarray], label.observation) for label in labels]
+            observations = {key: np.stack([state[key] for state in states]) for key in expected}
+        else:
+            observations = np.stack([cast(np.ndarray, label.observation) for label in labels])
+        buffer.add(
+            observations,
+            np.array([label.action for label in labels]),
+            agent_actions=np.array([label.agent_action for label in labels]),
+            is_correction=np.array([not label.all_good for label in labels]),
+            iteration=labels[0].iteration,
+            segment=labels[0].segment_index,
+            steps=np.array([label.step for label in labels]),
+        )
+    logger.info("load_labels: %d labels from %s", n_new, store.path)
+    return n_new
+
+
+def _observation_shapes(observations: Observation | Mapping[str, np.ndarray], batched: bool = True) -> Any:
+    skip = 1 if batched else 0
+    if isinstance(observations, Mapping):
+        return {key: tuple(np.shape(value)[skip:]) for key, value in observations.items()}
+    return tuple(np.shape(observations)[skip:])

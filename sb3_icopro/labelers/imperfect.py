@@ -20,10 +20,8 @@ logger = logging.getLogger(__name__)
 
 def labels_added_by(query: Query, correction: Correction) -> int:
     """How many labels ``correction`` puts into the labeled buffer: its corrections, the whole segment when
-    all good, none when skipped."""
-    if correction.skipped:
-        return 0
-    return len(query) if correction.all_good else len(correction.actions)
+    all good, none when skipped (:meth:`Correction.n_labels` of the query's length)."""
+    return correction.n_labels(len(query))
 
 
 class LabelerWrapper(Labeler):

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from sb3_icopro.labelers.store import LabelStore
+from sb3_icopro.labels.store import LabelStore
 from sb3_icopro.labels.types import Correction, InvalidCorrectionError, Labeler, Query
 
 logger = logging.getLogger(__name__)

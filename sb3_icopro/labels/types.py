@@ -5,8 +5,9 @@ Simulated labelers, recorded labels and people all implement :class:`Labeler`, s
 
 from __future__ import annotations
 
+import pathlib
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -110,6 +111,24 @@ class Correction:
     def all_good(self) -> bool:
         return not self.skipped and len(self.actions) == 0
 
+    @property
+    def status(self) -> str:
+        """``"skipped"``, ``"all_good"`` or ``"corrected"`` (as the label store records it)."""
+        return "skipped" if self.skipped else "all_good" if self.all_good else "corrected"
+
+    def labeled_steps(self, length: int) -> list[int]:
+        """The steps of a segment of ``length`` steps that this answer labels: every step when all good, the corrected
+        steps (in order) otherwise, none when skipped."""
+        if self.skipped:
+            return []
+        return list(range(length)) if self.all_good else sorted(self.actions)
+
+    def n_labels(self, length: int) -> int:
+        """How many labels this answer adds to a segment of ``length`` steps."""
+        if self.skipped:
+            return 0
+        return length if self.all_good else len(self.actions)
+
     def __eq__(self, other: object) -> bool:
         """The same answer: same steps, equal actions (action vectors compared element by element)."""
         if not isinstance(other, Correction):
@@ -168,10 +187,73 @@ class Labeler(ABC):
 
 
 class LabelSink(Protocol):
-    """Where answers are persisted before the algorithm uses them (see :mod:`sb3_icopro.labelers.store`)."""
+    """Where answers are persisted before the algorithm uses them (see :mod:`sb3_icopro.labels.store`)."""
 
     def record(self, queries: Sequence[Query], corrections: Sequence[Correction], labeler_name: str) -> None:
         """Durably store the validated answers to ``queries``; return only once they are safe."""
+
+
+@dataclass(frozen=True)
+class StoredAnswer:
+    """A labeler's answer to one query, as stored.
+
+    :param run_id: the run that asked
+    :param iteration: the query's iteration
+    :param segment_index: the query's segment index within its iteration
+    :param env_index: the vectorised env that played the segment
+    :param agent_actions: (T,) the agent's actions over the segment; ``(T, *action_shape)`` float64 action vectors for
+        a Box action space
+    :param correction: the answer (its actions float64 vectors for a Box action space)
+    :param labeler_name: who answered
+    :param created_at: when it was stored (Unix time, seconds)
+    :param selection_name: what chose the segment (``Query.selection_name``); ``None`` where unknown
+    :param selection_score: its selection score (``Query.selection_score``); ``None`` where it had none
+    """
+
+    run_id: str
+    iteration: int
+    segment_index: int
+    env_index: int
+    agent_actions: np.ndarray
+    correction: Correction
+    labeler_name: str
+    created_at: float
+    selection_name: str | None = None
+    selection_score: float | None = None
+
+
+@dataclass(frozen=True)
+class StoredLabel:
+    """One label (a state and the action it should get), as stored.
+
+    :param observation: the labeled state, as the labeler saw it (a dict of arrays for Dict spaces)
+    :param agent_action: what the agent did there (an integer; a float64 action vector for a Box action space)
+    :param action: the label action (the agent's own for an "all good" label; a vector for a Box action space)
+    :param all_good: True when the label comes from an "all good" answer
+    """
+
+    run_id: str
+    iteration: int
+    segment_index: int
+    env_index: int
+    step: int
+    observation: Observation
+    agent_action: int | np.ndarray
+    action: int | np.ndarray
+    all_good: bool
+    labeler_name: str
+    created_at: float
+
+
+class LabelSource(Protocol):
+    """Where stored labels are read back from (a :class:`~sb3_icopro.labels.store.LabelStore`)."""
+
+    @property
+    def path(self) -> pathlib.Path:
+        """The file the labels are read from."""
+
+    def labels(self, run_id: str | None = None) -> Iterator[StoredLabel]:
+        """Every stored label (of one run, or all), in the order they were recorded."""
 
 
 def validate_corrections(
@@ -186,7 +268,7 @@ def validate_corrections(
     :param corrections: the labeler's answers
     :param action_space: the env's action space: ``Discrete`` (or its size, an int), where an action is an integer
         in ``0..n-1``; or ``Box``, where an action is an array of the space's shape, finite and within its bounds
-    :param n_actions: the size of a discrete action space, instead of ``action_space`` (as earlier versions took it)
+    :param n_actions: the size of a discrete action space, instead of ``action_space``
     :raises InvalidCorrectionError: naming the query and step at fault (and, for a vector, the element)
     :raises TypeError: for another kind of action space, or when neither or both of ``action_space`` and
         ``n_actions`` are given
