@@ -24,12 +24,12 @@ from collections.abc import Sequence
 import uvicorn
 
 from sb3_icopro.cli import add_version_flag
-from sb3_icopro.labelers.store import LabelStore, LabelStoreError
+from sb3_icopro.labels.store import LabelStore, LabelStoreError
 from sb3_icopro.web.app import create_app, new_token
 from sb3_icopro.web.batch import PendingBatch
 from sb3_icopro.web.labeler import DEFAULT_STORE, PENDING_DIR, RUN_FILE, TOKEN_ENV
 from sb3_icopro.web.server import LOCALHOST, bind_socket, url_of, uvicorn_config
-from sb3_icopro.web.state import LabelingState, LabelStoreWorker
+from sb3_icopro.web.state import LabelingState
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
@@ -97,11 +97,11 @@ def main(argv: Sequence[str] | None = None) -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     store_path, run_id, max_labels = run_settings(args)
     try:
-        worker = LabelStoreWorker(store_path, run_id)
+        store = LabelStore(store_path, run_id=run_id)
     except LabelStoreError as error:
         raise SystemExit(str(error)) from error
     state = LabelingState(
-        worker,
+        store,
         max_labels=max_labels,
         pending_dir=args.run_dir / PENDING_DIR,
         read_only=args.read_only,
@@ -119,7 +119,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         uvicorn.Server(uvicorn_config(app, args.log_level)).run(sockets=[sock])
     finally:
         sock.close()
-        worker.close()
+        store.close()
 
 
 if __name__ == "__main__":

@@ -28,7 +28,7 @@ from sb3_icopro.web import LabelingInterrupted, WebLabeler
 from sb3_icopro.web.app import TOKEN_HEADER, create_app
 from sb3_icopro.web.batch import PendingBatch
 from sb3_icopro.web.server import BackgroundServer
-from sb3_icopro.web.state import LabelingState, LabelStoreWorker
+from sb3_icopro.web.state import LabelingState
 
 RUN_ID = "api-test"
 N_ACTIONS = 3
@@ -55,8 +55,8 @@ class Served:
 
     def __init__(self, tmp_path: pathlib.Path) -> None:
         self.store_path = tmp_path / "labels.sqlite"
-        self.worker = LabelStoreWorker(self.store_path, RUN_ID)
-        self.state = LabelingState(self.worker, max_labels=100)
+        self.store = LabelStore(self.store_path, run_id=RUN_ID)
+        self.state = LabelingState(self.store, max_labels=100)
         self.token = "test-token-" + "x" * 20
         self.queries = [make_query(0), make_query(4)]
         self.batch = PendingBatch.from_queries(self.queries, RUN_ID, N_ACTIONS)
@@ -69,12 +69,12 @@ class Served:
         return (client or self.client).post("/api/answers", json=body)
 
     def stored(self) -> dict[int, Correction]:
-        return {answer.segment_index: answer.correction for answer in self.worker.answers()}
+        return {answer.segment_index: answer.correction for answer in self.state.answers()}
 
     def close(self) -> None:
         self.client.close()
         self.server.stop()
-        self.worker.close()
+        self.store.close()
 
 
 @pytest.fixture
@@ -140,8 +140,8 @@ def test_state_and_frames(served: Served) -> None:
 
 def test_why_this_segment_is_in_the_state_the_answers_and_the_store(tmp_path: pathlib.Path) -> None:
     """The selector's name and score reach the page's JSON (queue and history), the label store and a batch on disk."""
-    worker = LabelStoreWorker(tmp_path / "labels.sqlite", RUN_ID)
-    state = LabelingState(worker)
+    store = LabelStore(tmp_path / "labels.sqlite", run_id=RUN_ID)
+    state = LabelingState(store)
     queries = [
         dataclasses.replace(make_query(0), selection_name="uncertainty", selection_score=-0.0312),
         dataclasses.replace(make_query(1), selection_name="uniform"),
@@ -170,7 +170,7 @@ def test_why_this_segment_is_in_the_state_the_answers_and_the_store(tmp_path: pa
             assert 'id="segment-why"' in client.get("/").text
     finally:
         server.stop()
-        worker.close()
+        store.close()
     with LabelStore(tmp_path / "labels.sqlite") as store:
         assert [(a.selection_name, a.selection_score) for a in store.answers(RUN_ID)] == [
             ("uncertainty", -0.0312),
@@ -521,8 +521,8 @@ def test_label_server_serves_the_pending_batch_of_a_run_dir(tmp_path: pathlib.Pa
     run_dir, queries = _pending_run(tmp_path)
     store_path, run_id, max_labels = label_server.run_settings(label_server.parse_args([str(run_dir)]))
     assert (store_path, run_id, max_labels) == ((run_dir / "labels.sqlite").resolve(), "run-s", 50)
-    worker = LabelStoreWorker(store_path, run_id)
-    state = LabelingState(worker, max_labels=max_labels, pending_dir=run_dir / "pending")
+    store = LabelStore(store_path, run_id=run_id)
+    state = LabelingState(store, max_labels=max_labels, pending_dir=run_dir / "pending")
     server = BackgroundServer(create_app(state, "tok"), port=0).start()
     try:
         with httpx.Client(base_url=f"http://127.0.0.1:{server.port}", headers={TOKEN_HEADER: "tok"}) as client:
@@ -537,7 +537,7 @@ def test_label_server_serves_the_pending_batch_of_a_run_dir(tmp_path: pathlib.Pa
             assert client.post("/api/answers", json=answer(0, "corrected", {"0": 2})).status_code == 409
     finally:
         server.stop()
-        worker.close()
+        store.close()
     with LabelStore(store_path, run_id="run-s") as store:
         stored = {a.segment_index: a.correction for a in store.answers("run-s")}
         labels = [label for label in store.labels("run-s") if label.segment_index == 3]
@@ -621,13 +621,13 @@ def test_action_names_given_to_the_labeler_or_the_server_are_shown(tmp_path: pat
     assert args.action_names == ["hold", "climb", "dive"]
     with pytest.raises(SystemExit):
         label_server.parse_args([str(tmp_path / "web"), "--action-names", "hold,,dive"])
-    worker = LabelStoreWorker(tmp_path / "web" / "labels.sqlite", "n")
+    store = LabelStore(tmp_path / "web" / "labels.sqlite", run_id="n")
     try:
-        state = LabelingState(worker, pending_dir=tmp_path / "web" / "pending", action_names=args.action_names)
+        state = LabelingState(store, pending_dir=tmp_path / "web" / "pending", action_names=args.action_names)
         snapshot = state.snapshot()["batch"]
         assert snapshot["action_names"] == ["hold", "climb", "dive"]
     finally:
-        worker.close()
+        store.close()
 
 
 def test_cartpole_actions_get_names_for_the_page_and_keep_their_log_keys() -> None:

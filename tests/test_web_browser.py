@@ -23,7 +23,7 @@ from sb3_icopro.web import LabelingInterrupted, WebLabeler
 from sb3_icopro.web.app import TOKEN_HEADER, create_app
 from sb3_icopro.web.batch import PendingBatch
 from sb3_icopro.web.server import BackgroundServer, url_of
-from sb3_icopro.web.state import LabelingState, LabelStoreWorker
+from sb3_icopro.web.state import LabelingState
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = [
@@ -288,8 +288,8 @@ def test_a_standalone_server_for_a_run_that_is_not_running_says_so(tmp_path: pat
     batch = PendingBatch.from_queries([make_query(0), make_query(3)], "killed", 3, timeout=1.0)
     batch.pid = pid
     batch.save(tmp_path / "pending")
-    worker = LabelStoreWorker(tmp_path / "labels.sqlite", "killed")
-    state = LabelingState(worker, pending_dir=tmp_path / "pending")
+    store = LabelStore(tmp_path / "labels.sqlite", run_id="killed")
+    state = LabelingState(store, pending_dir=tmp_path / "pending")
     server = BackgroundServer(create_app(state, "tok"), port=0).start()
     try:
         page = chromium.new_page(viewport=SMALL)
@@ -306,7 +306,7 @@ def test_a_standalone_server_for_a_run_that_is_not_running_says_so(tmp_path: pat
         page.wait_for_selector("#message.ok >> text=Stored: segment 0")
     finally:
         server.stop()
-        worker.close()
+        store.close()
     with LabelStore(tmp_path / "labels.sqlite", run_id="killed") as store:
         assert [answer.correction for answer in store.answers("killed")] == [Correction()]
 

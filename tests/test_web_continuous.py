@@ -20,7 +20,7 @@ from sb3_icopro.web import WebLabeler
 from sb3_icopro.web.app import TOKEN_HEADER, create_app
 from sb3_icopro.web.batch import PendingBatch
 from sb3_icopro.web.server import BackgroundServer
-from sb3_icopro.web.state import LabelingState, LabelStoreWorker
+from sb3_icopro.web.state import LabelingState
 
 RUN_ID = "box-test"
 LENGTH = 4
@@ -46,8 +46,8 @@ class BoxServed:
     """A labeling state with a batch of action-vector queries, served on a free port."""
 
     def __init__(self, tmp_path: pathlib.Path, from_disk: bool = False) -> None:
-        self.worker = LabelStoreWorker(tmp_path / "labels.sqlite", RUN_ID)
-        self.state = LabelingState(self.worker)
+        self.store = LabelStore(tmp_path / "labels.sqlite", run_id=RUN_ID)
+        self.state = LabelingState(self.store)
         self.queries = [box_query(0), box_query(3)]
         self.batch = PendingBatch.from_queries(self.queries, RUN_ID, 0, action_names=NAMES, action_space=BOX)
         if from_disk:  # as a standalone server (or a restarted run) reads it
@@ -64,12 +64,12 @@ class BoxServed:
         return self.client.post("/api/answers", json=body)
 
     def stored(self) -> dict[int, Correction]:
-        return {answer.segment_index: answer.correction for answer in self.worker.answers()}
+        return {answer.segment_index: answer.correction for answer in self.state.answers()}
 
     def close(self) -> None:
         self.client.close()
         self.server.stop()
-        self.worker.close()
+        self.store.close()
 
 
 @pytest.fixture(params=[False, True], ids=["in-memory", "from-disk"])
@@ -101,7 +101,7 @@ def test_a_corrective_vector_is_validated_then_stored_exactly(served: BoxServed)
     assert served.post(3, "corrected", {"2": [0.25, float(agent[2][1])]}).json()["status"] == "already_stored"
     assert served.post(3, "corrected", {"2": [0.5, 0.0]}).status_code == 409
     assert served.post(0, "all_good").status_code == 200
-    with LabelStore(served.worker.path) as store:
+    with LabelStore(served.store.path) as store:
         labels = list(store.labels(RUN_ID))
         assert len(labels) == 1 + LENGTH
         np.testing.assert_array_equal(labels[0].action, [0.25, agent[2][1]])

@@ -258,8 +258,8 @@ class LabelStore:
                 f"{self.path}: run {self.run_id!r} already holds a different answer to iteration {query.iteration}, "
                 f"segment {query.segment_index}; record a replayed run under a new run_id"
             )
-        answer = (self.run_id, query.iteration, query.segment_index, query.env_index, encoded.agent_actions)
-        answer += (encoded.status, encoded.corrections, labeler_name, now)
+        query_columns = (self.run_id, query.iteration, query.segment_index, query.env_index)
+        answer = (*query_columns, encoded.agent_actions, encoded.status, encoded.corrections, labeler_name, now)
         # + 0.0 turns -0.0, which SQLite reads back as 0.0, into 0.0 before it is checksummed.
         score = None if query.selection_score is None else float(query.selection_score) + 0.0
         selection = (query.selection_name, score)

@@ -28,7 +28,7 @@ except ImportError as error:  # pragma: no cover - depends on the install
 
 from sb3_icopro.labels.types import Correction
 from sb3_icopro.web.batch import action_json
-from sb3_icopro.web.state import LabelingState, SubmitError, answer_kind, labels_of, selection_json
+from sb3_icopro.web.state import LabelingState, SubmitError, selection_json
 
 TOKEN_HEADER = "X-Label-Token"
 MAX_BODY_BYTES = 64 * 1024
@@ -181,16 +181,16 @@ def create_app(state: LabelingState, token: str, max_body_bytes: int = MAX_BODY_
 
     @app.get("/api/answers")
     def answers(limit: int = 100) -> dict[str, Any]:
-        stored = state.store.answers(limit=max(1, min(limit, 1000)))
+        stored = state.answers(limit=max(1, min(limit, 1000)))
         return {
             "run_id": state.run_id,
             "answers": [
                 {
                     "iteration": answer.iteration,
                     "segment_index": answer.segment_index,
-                    "answer": answer_kind(answer.correction),
+                    "answer": answer.correction.status,
                     "actions": {str(step): action_json(action) for step, action in sorted(answer.correction.actions.items())},
-                    "n_labels": labels_of(answer.correction, len(answer.agent_actions)),
+                    "n_labels": answer.correction.n_labels(len(answer.agent_actions)),
                     "labeler_name": answer.labeler_name,
                     "created_at": answer.created_at,
                     "selection": selection_json(answer.selection_name, answer.selection_score),

@@ -12,12 +12,12 @@ from typing import Any
 
 from gymnasium import spaces
 
-from sb3_icopro.labelers.store import LabelStore
+from sb3_icopro.labels.store import LabelStore
 from sb3_icopro.labels.types import Correction, Labeler, Query, is_continuous
 from sb3_icopro.web.app import MAX_BODY_BYTES, create_app, new_token
 from sb3_icopro.web.batch import PendingBatch, remove_batch
 from sb3_icopro.web.server import LOCALHOST, BackgroundServer, url_of
-from sb3_icopro.web.state import LabelingInterrupted, LabelingState, LabelStoreWorker
+from sb3_icopro.web.state import LabelingInterrupted, LabelingState
 
 logger = logging.getLogger(__name__)
 
@@ -44,7 +44,7 @@ class WebLabeler(Labeler):
 
     :param run_dir: folder for the pending batch, ``labeler.json`` (run id, store path) and, by default, the
         label store
-    :param label_store: the store answers are recorded in: a :class:`~sb3_icopro.labelers.store.LabelStore`
+    :param label_store: the store answers are recorded in: a :class:`~sb3_icopro.labels.store.LabelStore`
         (its file and run id are used; pass the same object to the model as ``label_store``), a path, or
         ``None`` for ``<run_dir>/labels.sqlite``
     :param run_id: the run answers are recorded under; ``None`` takes the store's when ``label_store`` is a
@@ -128,12 +128,13 @@ class WebLabeler(Labeler):
         self.n_answered = 0
         self._token = token or os.environ.get(TOKEN_ENV) or new_token()
         self._server: BackgroundServer | None = None
-        self._worker = LabelStoreWorker(self.store_path, self.run_id)
+        # The page's own connection to the model's file and run (the model may record through another object).
+        self._store = LabelStore(self.store_path, run_id=self.run_id)
         try:
-            self.state = LabelingState(self._worker, max_labels=max_labels, labeler_name=labeler_name)
+            self.state = LabelingState(self._store, max_labels=max_labels, labeler_name=labeler_name)
             self._server = BackgroundServer(create_app(self.state, self._token, max_body_bytes), host, port).start()
         except BaseException:
-            self._worker.close()
+            self._store.close()
             raise
         self._write_run_file(host)
         logger.info("WebLabeler: run %s, answers go to %s, page at %s", self.run_id, self.store_path, self.url_without_token)
@@ -197,7 +198,7 @@ class WebLabeler(Labeler):
         if self._server is not None:
             self._server.stop()
             self._server = None
-            self._worker.close()
+            self._store.close()
 
     def __enter__(self) -> WebLabeler:
         return self

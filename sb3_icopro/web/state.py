@@ -1,9 +1,10 @@
 """What the labeling page shows and changes: the pending batch, the answers given to it, the label store.
 
 Every answer is recorded in the label store before it counts as given: :meth:`LabelingState.submit` returns only
-once :meth:`~sb3_icopro.labelers.store.LabelStore.record` has. One lock orders submissions, so two browser tabs
+once :meth:`~sb3_icopro.labels.store.LabelStore.record` has. One lock orders submissions, so two browser tabs
 answering the same query store one answer; the store itself refuses a different answer given elsewhere (another
-process serving the same run).
+process serving the same run). The page's requests, on many threads, share one store (its connection serves any
+thread).
 """
 
 from __future__ import annotations
@@ -14,20 +15,18 @@ import os
 import pathlib
 import threading
 import time
-from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from typing import Any
 
 import numpy as np
 
-from sb3_icopro.labelers.store import LabelStore, LabelStoreConflictError, LabelStoreError, StoredAnswer
-from sb3_icopro.labels.types import Correction, InvalidCorrectionError, Query, validate_corrections
+from sb3_icopro.labels.store import LabelStore, LabelStoreConflictError, LabelStoreError
+from sb3_icopro.labels.types import Correction, InvalidCorrectionError, Query, StoredAnswer, validate_corrections
+from sb3_icopro.labels.writers import process_alive
 from sb3_icopro.web.batch import BatchFormatError, PendingBatch, action_json, action_names_for
 
 logger = logging.getLogger(__name__)
-
-T = TypeVar("T")
 
 
 class LabelingInterrupted(RuntimeError):
@@ -57,93 +56,10 @@ class SubmitResult:
     n_labels: int
 
 
-def labels_of(correction: Correction, length: int) -> int:
-    """Labels an answer adds: the segment's length when "all good", one per correction, none when skipped."""
-    if correction.skipped:
-        return 0
-    return length if correction.all_good else len(correction.actions)
-
-
-def answer_kind(correction: Correction) -> str:
-    """``"skipped"``, ``"all_good"`` or ``"corrected"``."""
-    return "skipped" if correction.skipped else "all_good" if correction.all_good else "corrected"
-
-
-class LabelStoreWorker:
-    """A label store used from one thread of its own.
-
-    SQLite connections belong to the thread that opened them, and the page's requests arrive on many threads:
-    every store call runs on this worker's thread, on a connection it opens (to the same file and run id as the
-    store the model records into, which may be another object).
-
-    :param path: the store's file
-    :param run_id: the run the answers are recorded under
-    """
-
-    def __init__(self, path: str | pathlib.Path, run_id: str) -> None:
-        self.path = pathlib.Path(path)
-        self.run_id = run_id
-        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="label-store")
-        self._store: LabelStore | None = None
-        self._label_count: tuple[int, int] = (-1, 0)  # (answers counted, labels in them)
-        try:
-            self.call(lambda store: None)  # open now: a damaged file is reported at start, not at the first answer
-        except BaseException:
-            self._executor.shutdown(wait=True)
-            raise
-
-    def call(self, function: Callable[[LabelStore], T]) -> T:
-        """Run ``function(store)`` on the worker's thread and return its result (or raise its error)."""
-        return self._executor.submit(self._run, function).result()
-
-    def _run(self, function: Callable[[LabelStore], T]) -> T:
-        if self._store is None:
-            self._store = LabelStore(self.path, run_id=self.run_id)
-        return function(self._store)
-
-    def record(self, queries: Sequence[Query], corrections: Sequence[Correction], labeler_name: str) -> None:
-        self.call(lambda store: store.record(queries, corrections, labeler_name=labeler_name))
-
-    def answer(self, iteration: int, segment_index: int) -> StoredAnswer | None:
-        return self.call(lambda store: store.answer(self.run_id, iteration, segment_index))
-
-    def answers(self, limit: int | None = None) -> list[StoredAnswer]:
-        """The run's answers, oldest first (only the last ``limit`` when given)."""
-        answers = self.call(lambda store: list(store.answers(self.run_id)))
-        return answers[-limit:] if limit else answers
-
-    def counts(self) -> tuple[int, int]:
-        """(answers, labels) recorded for the run; labels are recounted only when the number of answers changed."""
-        n_answers = self.call(lambda store: store.n_answers(self.run_id))
-        if n_answers != self._label_count[0]:
-            n_labels = sum(labels_of(answer.correction, len(answer.agent_actions)) for answer in self.answers())
-            self._label_count = (n_answers, n_labels)
-        return self._label_count
-
-    def close(self) -> None:
-        """Close the worker's connection and stop its thread (idempotent)."""
-        if self._store is not None:
-            store, self._store = self._store, None
-            self._executor.submit(store.close).result()
-        self._executor.shutdown(wait=True)
-
-
-def _process_alive(pid: int) -> bool:
-    if pid <= 0:
-        return False
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 class LabelingState:
     """The pending batch and its answers, shared by the page's requests and the labeler waiting on them.
 
-    :param store: where answers are recorded
+    :param store: where answers are recorded, under its run id
     :param max_labels: the label budget shown on the page (``None``: no budget)
     :param labeler_name: the name answers are recorded under
     :param pending_dir: a standalone server reads the pending batch from this folder (re-read when it changes)
@@ -154,7 +70,7 @@ class LabelingState:
 
     def __init__(
         self,
-        store: LabelStoreWorker,
+        store: LabelStore,
         max_labels: int | None = None,
         labeler_name: str = "WebLabeler",
         pending_dir: str | pathlib.Path | None = None,
@@ -175,10 +91,24 @@ class LabelingState:
         self._batch_open = False
         self._closed = False
         self._run_finished = False
+        self._label_count: tuple[int, int] = (-1, 0)  # (answers counted, labels in them)
 
     @property
     def run_id(self) -> str:
         return self.store.run_id
+
+    def answers(self, limit: int | None = None) -> list[StoredAnswer]:
+        """The run's stored answers, oldest first (only the last ``limit`` when given)."""
+        answers = list(self.store.answers(self.run_id))
+        return answers[-limit:] if limit else answers
+
+    def _counts(self) -> tuple[int, int]:
+        """(answers, labels) stored for the run; labels are recounted only when the number of answers changed."""
+        n_answers = self.store.n_answers(self.run_id)
+        if n_answers != self._label_count[0]:
+            n_labels = sum(answer.correction.n_labels(len(answer.agent_actions)) for answer in self.answers())
+            self._label_count = (n_answers, n_labels)
+        return self._label_count
 
     @property
     def mode(self) -> str:
@@ -278,7 +208,7 @@ class LabelingState:
         for query in batch.queries:
             if query.segment_index in self._answers:
                 continue
-            stored = self.store.answer(query.iteration, query.segment_index)
+            stored = self.store.answer(self.run_id, query.iteration, query.segment_index)
             if stored is not None and np.array_equal(stored.agent_actions, query.actions):
                 self._answers[query.segment_index] = stored.correction
 
@@ -310,7 +240,7 @@ class LabelingState:
             self._sync_pending_dir_locked()
             if self.pending_dir is not None:
                 self._refresh_locked()
-            n_answers, n_labels = self.store.counts()
+            n_answers, n_labels = self._counts()
             batch = self._batch
             state: dict[str, Any] = {
                 "mode": self.mode,
@@ -351,7 +281,7 @@ class LabelingState:
                 "open": self._batch_open and not self.read_only,
                 "seconds_left": None if batch.deadline is None else max(batch.deadline - time.time(), 0.0),
                 "asker_pid": batch.pid,
-                "asker_running": batch.pid == os.getpid() or _process_alive(batch.pid),
+                "asker_running": batch.pid == os.getpid() or process_alive(batch.pid),
                 "n_actions": batch.n_actions,
                 "action_names": batch.action_names,
                 "action_space": batch.action_space_json(),
@@ -409,11 +339,11 @@ class LabelingState:
                 raise SubmitError(503, f"The label store could not record the answer, nothing was stored: {error}") from error
             self._answers[segment_index] = correction
             self._changed.notify_all()
-            return SubmitResult("stored", iteration, segment_index, labels_of(correction, len(query)))
+            return SubmitResult("stored", iteration, segment_index, correction.n_labels(len(query)))
 
     def _same_or_conflict(self, query: Query, given: Correction, correction: Correction) -> SubmitResult:
         if given == correction:
-            return SubmitResult("already_stored", query.iteration, query.segment_index, labels_of(correction, len(query)))
+            return SubmitResult("already_stored", query.iteration, query.segment_index, correction.n_labels(len(query)))
         raise SubmitError(
             409,
             f"Segment {query.segment_index} of iteration {query.iteration} was already answered "
@@ -422,11 +352,11 @@ class LabelingState:
 
     def _submit_to_finished_batch(self, iteration: int, segment_index: int, correction: Correction) -> SubmitResult:
         """A query not in the pending batch: a resubmission of a stored answer is fine, anything else is not."""
-        stored = self.store.answer(iteration, segment_index)
+        stored = self.store.answer(self.run_id, iteration, segment_index)
         if stored is None:
             raise SubmitError(404, f"No pending query (iteration {iteration}, segment {segment_index})")
         if stored.correction == correction:
-            return SubmitResult("already_stored", iteration, segment_index, labels_of(correction, len(stored.agent_actions)))
+            return SubmitResult("already_stored", iteration, segment_index, correction.n_labels(len(stored.agent_actions)))
         raise SubmitError(
             409,
             f"Segment {segment_index} of iteration {iteration} was already answered ({_describe(stored.correction)}); "
@@ -443,7 +373,7 @@ def selection_json(name: str | None, score: float | None) -> dict[str, Any] | No
 
 def _answer_json(correction: Correction) -> dict[str, Any]:
     return {
-        "answer": answer_kind(correction),
+        "answer": correction.status,
         "actions": {str(int(step)): action_json(action) for step, action in sorted(correction.actions.items())},
     }
 
