@@ -393,3 +393,11 @@ def test_learn_tells_the_labeler_that_training_ended_through_its_wrappers(tmp_pa
     assert spy.seen and spy.ended == 1  # once, when learn() returned
     model.learn(total_timesteps=200)
     assert spy.ended == 2
+
+
+def test_a_correction_says_its_status_and_the_steps_it_labels():
+    corrected = Correction({np.int64(4): 1, 1: 0})
+    assert [c.status for c in (corrected, Correction(), Correction(skipped=True))] == ["corrected", "all_good", "skipped"]
+    assert corrected.labeled_steps(6) == [1, 4] and all(type(step) is int for step in corrected.labeled_steps(6))
+    assert Correction().labeled_steps(3) == [0, 1, 2] and Correction(skipped=True).labeled_steps(3) == []
+    assert [c.n_labels(6) for c in (corrected, Correction(), Correction(skipped=True))] == [2, 6, 0]

@@ -725,3 +725,50 @@ def test_store_can_be_used_from_another_thread(tmp_path):
         thread.join()
     assert errors == []
     assert store.n_answers("t") == 8
+
+
+def test_the_old_import_paths_name_the_labels_data_layer(tmp_path):
+    """``sb3_icopro.labelers.store``, ``.salvage`` and ``.pages`` re-export what moved to ``sb3_icopro.labels`` (and
+    ``load_labels``, which moved beside the labeled buffer); the old ``salvage_store(source, destination)`` works."""
+    import sb3_icopro.labelers.pages as old_pages
+    import sb3_icopro.labelers.salvage as old_salvage
+    import sb3_icopro.labelers.store as old_store
+    from sb3_icopro.common import labeled_buffer
+    from sb3_icopro.labels import pages, rows, salvage, store, types, writers
+
+    assert old_store.LabelStore is store.LabelStore is LabelStore and old_store.load_labels is labeled_buffer.load_labels
+    assert old_store.LabelStoreCorruptError is store.LabelStoreCorruptError is LabelStoreCorruptError
+    assert (old_store.StoredAnswer, old_store.StoredLabel) == (types.StoredAnswer, types.StoredLabel)
+    assert old_store.InterruptedWrite is writers.InterruptedWrite and old_store.decode_answer is rows.decode_answer
+    assert old_pages.SQLitePages is pages.SQLitePages and old_salvage.SalvageReport is salvage.SalvageReport
+    path = tmp_path / "labels.sqlite"
+    with LabelStore(path, run_id="r") as written:
+        fill(written, iterations=1)
+    report = old_salvage.salvage_store(path, tmp_path / "salvaged.sqlite")
+    assert (report.answers, report.labels, report.dropped) == (len(ANSWERS), 9, 0)
+
+
+def test_the_row_forms_salvage_recognises_are_read_from_the_schema():
+    from sb3_icopro.labels.rows import SCHEMA_VERSION, row_forms
+
+    forms = row_forms()
+    none = (type(None),)
+    answers_v1 = (none, (str,), (int,), (int,), (int,), (bytes,), (str,), (str,), (str,), (float,), (int,))
+    assert forms["answers"] == (
+        answers_v1,
+        (*answers_v1, (str, type(None)), (float, type(None))),
+        (*answers_v1, (str, type(None)), (float, type(None)), (str, type(None))),
+    )
+    assert len(forms["answers"]) == SCHEMA_VERSION
+    assert forms["labels"] == ((none, *[(int,)] * 6), (none, (int,), (int,), (bytes,), (bytes,), (int,), (int,)))
+    assert forms["observations"] == (((int,), (str,), (str,), (str,), (bytes,), (int,)),)
+
+
+def test_steps_and_actions_given_as_numpy_integers_are_stored_as_integers(tmp_path):
+    query = make_query(1, 0)
+    with LabelStore(tmp_path / "labels.sqlite", run_id="r") as store:
+        store.record([query], [Correction({np.int64(4): np.int64(2), np.int32(1): 0})], labeler_name="numpy")
+        labels = list(store.labels())
+        assert [(label.step, label.action) for label in labels] == [(1, 0), (4, 2)]
+        assert all(type(label.step) is int and type(label.action) is int for label in labels)
+        assert store.answer("r", 1, 0).correction == Correction({1: 0, 4: 2})

@@ -34,9 +34,12 @@ import numpy as np
 from sb3_icopro.labels.types import Correction, Query, StoredAnswer, is_continuous
 
 SCHEMA_NAME = "sb3_icopro.label_store"
+"""The name the ``schema`` table gives a label store."""
 SCHEMA_VERSION = 3
+"""The schema version this code writes (and reads, once an earlier one is migrated)."""
 SQLITE_HEADER = b"SQLite format 3\x00"
 TABLES = ("schema", "answers", "labels", "observations", "pending_writes")
+"""The tables a label store has."""
 
 LABEL_ROWS = """CREATE VIEW label_rows AS
     SELECT labels.id AS label_id, answers.run_id, answers.iteration, answers.segment_index, answers.env_index,
@@ -94,7 +97,6 @@ CREATE TABLE pending_writes (
 """
 """The tables of a new store (the statements that make them)."""
 
-# From a schema version to the next, in one transaction; ADD COLUMN puts the columns where SCHEMA has them (last).
 MIGRATIONS: dict[int, tuple[str, ...]] = {
     1: (
         "ALTER TABLE answers ADD COLUMN selection_name TEXT",
@@ -106,6 +108,8 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {
         LABEL_ROWS,
     ),
 }
+"""The statements that take a store from a schema version to the next (run in one transaction); ADD COLUMN puts the
+columns where :data:`SCHEMA` has them (last)."""
 
 VECTOR_COLUMNS = {"labels": ("agent_action", "action")}
 """Columns declared INTEGER that hold an action vector's bytes in the rows of an answer of action vectors."""

@@ -121,7 +121,7 @@ class Correction:
         steps (in order) otherwise, none when skipped."""
         if self.skipped:
             return []
-        return list(range(length)) if self.all_good else sorted(self.actions)
+        return list(range(length)) if self.all_good else sorted(int(step) for step in self.actions)
 
     def n_labels(self, length: int) -> int:
         """How many labels this answer adds to a segment of ``length`` steps."""
