@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -21,9 +21,9 @@ from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.type_aliases import GymEnv
-from stable_baselines3.common.vec_env import VecMonitor, is_vecenv_wrapped
+from stable_baselines3.common.vec_env import VecEnv, VecMonitor, is_vecenv_wrapped
 
-from sb3_icopro.envs.proxy import PROXY_EPISODE_RETURN_KEY, TRUE_EPISODE_RETURN_KEY
+from sb3_icopro.envs.proxy import PROXY_EPISODE_RETURN_KEY, TRUE_EPISODE_RETURN_KEY, TRUE_REWARD_KEY
 
 
 class TrueRewardLoggerCallback(BaseCallback):
@@ -98,7 +98,18 @@ class TrueRewardEvaluation:
 
     @property
     def mean_true_reward(self) -> float:
+        """Mean true return (NaN without episodes)."""
         return float(np.mean(self.true_returns)) if len(self.true_returns) else math.nan
+
+    @property
+    def std_true_reward(self) -> float:
+        """Standard deviation of the true return (NaN without episodes)."""
+        return float(np.std(self.true_returns)) if len(self.true_returns) else math.nan
+
+    @property
+    def mean_proxy_reward(self) -> float:
+        """Mean proxy return (NaN without episodes)."""
+        return float(np.mean(self.proxy_returns)) if len(self.proxy_returns) else math.nan
 
 
 def evaluate_true_reward(
@@ -118,6 +129,50 @@ def evaluate_true_reward(
     return TrueRewardEvaluation(
         np.array(returns.true_returns), np.array(returns.proxy_returns), np.array(rewards), np.array(lengths)
     )
+
+
+def evaluate_actor(
+    act: Callable[[Any, dict[str, Any]], Any],
+    venv: VecEnv,
+    n_eval_episodes: int,
+    episode_ends: list[dict[str, Any]] | None = None,
+) -> TrueRewardEvaluation:
+    """:func:`evaluate_true_reward` for a policy that reads the step's ``info`` (a scripted expert, say):
+    ``act(obs, info)`` plays ``n_eval_episodes`` episodes on ``venv``, whose step ``info`` holds the true reward
+    (a :class:`~sb3_icopro.envs.ProxyRewardWrapper` inside).
+
+    An episode's true return is the sum of its steps' true rewards, its proxy return (also its ``episode_rewards``
+    entry) the sum of the rewards ``venv`` returns, and it ends where ``venv`` says it is done.
+
+    :param act: the action for ``obs``, ``venv``'s batched observation, where ``info`` is the info of the step that led
+        to it (the reset's info at an episode start)
+    :param venv: a VecEnv holding one env
+    :param n_eval_episodes: episodes to play
+    :param episode_ends: if given, each episode's ``{"length": steps, "info": its last step's info}`` is appended
+    """
+    true_returns: list[float] = []
+    proxy_returns: list[float] = []
+    lengths: list[int] = []
+    obs = venv.reset()
+    reset_infos = venv.unwrapped.reset_infos  # VecFrameStack does not pass them on
+    info = reset_infos[0]
+    true_return = proxy_return = 0.0
+    length = 0
+    while len(true_returns) < n_eval_episodes:
+        obs, rewards, dones, infos = venv.step(np.array([act(obs, info)]))
+        true_return += float(infos[0][TRUE_REWARD_KEY])
+        proxy_return += float(rewards[0])
+        length += 1
+        info = reset_infos[0] if dones[0] else infos[0]
+        if dones[0]:
+            true_returns.append(true_return)
+            proxy_returns.append(proxy_return)
+            lengths.append(length)
+            if episode_ends is not None:
+                episode_ends.append({"length": length, "info": infos[0]})
+            true_return = proxy_return = 0.0
+            length = 0
+    return TrueRewardEvaluation(np.array(true_returns), np.array(proxy_returns), np.array(proxy_returns), np.array(lengths))
 
 
 class TrueRewardEvalCallback(EvalCallback):
