@@ -4,7 +4,7 @@
     python benchmarks/cost.py --task pong --iterations 3 --out benchmarks/results/cost_pong.json
     python benchmarks/cost.py --task pong --iterations 2 --compare-buffers --out benchmarks/results/cost_pong_buffers.json
 
-The task's own ICoPro settings are used (its entry in zoo_configs/icopro.yml, see benchmarks/tasks.py), with a fixed
+The task's own ICoPro settings are used (its entry in zoo_configs/icopro.yml, see sb3_icopro/benchmark/tasks.py), with a fixed
 number of propagation gradient steps. Both are measured by this one command, one after the other, each in a fresh
 process (so each peak memory is its own). DQN is configured to collect the same iterations
 (``train_freq = steps_per_iteration``) and make the same gradient steps per iteration as ICoPro's propagation phase;
@@ -25,7 +25,6 @@ import pathlib
 import platform
 import resource
 import statistics
-import sys
 import time
 from collections import defaultdict
 from concurrent.futures import ProcessPoolExecutor
@@ -36,12 +35,9 @@ import torch as th
 from stable_baselines3 import DQN
 from stable_baselines3.common.buffers import NStepReplayBuffer
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-
-from run import commit_hash, write_report
-from tasks import ALGOS, TASKS, algo_kwargs, policy_of
-
 from sb3_icopro import ICoPro, OracleLabeler
+from sb3_icopro.benchmark.reports import commit_hash, write_report
+from sb3_icopro.benchmark.tasks import ALGOS, TASKS, algo_kwargs, policy_of
 from sb3_icopro.common.frame_buffer import FrameStackReplayBuffer
 
 PHASES = ("query_labels", "finetune_phase", "sync_target_network", "propagation_phase")

@@ -23,7 +23,6 @@ import argparse
 import pathlib
 import platform
 import resource
-import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
@@ -35,11 +34,8 @@ import yaml
 from stable_baselines3 import DQN
 from stable_baselines3.common.callbacks import BaseCallback
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-
-from run import commit_hash, write_report
-
 from sb3_icopro import ICoPro
+from sb3_icopro.benchmark.reports import commit_hash, write_report
 from sb3_icopro.callbacks import TrueRewardLoggerCallback, evaluate_true_reward
 from sb3_icopro.envs.atari import make_atari_vec_env
 from sb3_icopro.zoo.specs import build_from_spec

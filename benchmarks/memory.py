@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import pathlib
 import platform
-import sys
 import time
 import types
 from typing import Any
@@ -33,10 +32,7 @@ from stable_baselines3.common.buffers import NStepReplayBuffer, ReplayBuffer
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import VecTransposeImage
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-
-from run import commit_hash, write_report
-
+from sb3_icopro.benchmark.reports import commit_hash, write_report
 from sb3_icopro.common.frame_buffer import FrameStackReplayBuffer
 from sb3_icopro.common.labeled_buffer import LabeledBuffer
 from sb3_icopro.common.replay import transitions_at

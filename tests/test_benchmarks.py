@@ -1,19 +1,23 @@
 """The benchmark harness must not rot: its smoke mode runs every algorithm and writes the documented schema."""
 
 import csv
+import importlib.util
 import json
 import os
 import pathlib
 import subprocess
 import sys
+import types
 
 import pytest
 
-BENCHMARKS = pathlib.Path(__file__).resolve().parent.parent / "benchmarks"
-sys.path.insert(0, str(BENCHMARKS))
+from sb3_icopro.benchmark.run import FIELDS
+from sb3_icopro.benchmark.variants import ALGORITHM_NAMES
+from sb3_icopro.benchmark.variants import ALGORITHMS as ALGOS
 
-from run import FIELDS  # noqa: E402
-from tasks import ALGORITHM_NAMES, ALGOS  # noqa: E402
+BENCHMARKS = pathlib.Path(__file__).resolve().parent.parent / "benchmarks"
+STUDIES = BENCHMARKS / "studies"
+RUNNER = ("-m", "sb3_icopro.benchmark")
 
 
 def run(*args: str) -> str:
@@ -29,18 +33,27 @@ CARTPOLE_ALGORITHMS = {name for name in ALGORITHM_NAMES if name not in ALGOS or 
 
 
 def main_output(module: str, capsys: pytest.CaptureFixture[str], *args: str) -> str:
-    """What ``benchmarks/<module>.py ARGS`` prints, run in this process (for commands that train nothing: no
-    interpreter to start, and no ``torch.set_num_threads`` here)."""
-    import importlib
-
+    """What ``python -m sb3_icopro.benchmark.<module> ARGS`` prints, run in this process (for commands that train
+    nothing: no interpreter to start, and no ``torch.set_num_threads`` here)."""
     capsys.readouterr()
-    importlib.import_module(module).main(list(args))
+    importlib.import_module(f"sb3_icopro.benchmark.{module}").main(list(args))
     return capsys.readouterr().out
+
+
+def study(name: str) -> types.ModuleType:
+    """The study script ``benchmarks/studies/<name>.py``, imported as a module (it is not in a package)."""
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, STUDIES / f"{name}.py")
+        assert spec is not None and spec.loader is not None
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return sys.modules[name]
 
 
 def test_smoke_mode_runs_in_parallel_and_resumes(tmp_path, capsys):
     out = tmp_path / "smoke.csv"
-    run(str(BENCHMARKS / "run.py"), "--mode", "smoke", "--algos", *RESUMED, "--out", str(out), "--jobs", "2")
+    run(*RUNNER, "--mode", "smoke", "--algos", *RESUMED, "--out", str(out), "--jobs", "2")
     with open(out, newline="") as file:
         reader = csv.DictReader(file)
         assert reader.fieldnames == FIELDS
@@ -56,12 +69,12 @@ def test_smoke_mode_runs_in_parallel_and_resumes(tmp_path, capsys):
     assert out.read_text() == before
 
     # Each trained run leaves its SB3 CSV log, one row per iteration with the diagnostics (DQN: none).
-    icopro_log = tmp_path / "smoke_logs" / "cartpole-zero_icopro_expert_200_0" / "progress.csv"
+    icopro_log = tmp_path / "logs" / "smoke" / "cartpole-zero_icopro_expert_200_0" / "progress.csv"
     with open(icopro_log, newline="") as file:
         log_rows = [row for row in csv.DictReader(file) if row["train/iteration"]]
     assert [row["train/iteration"] for row in log_rows] == ["1", "2"]
     assert all(0 <= float(row["diagnostics/propagation_agreement"]) <= 1 for row in log_rows)
-    assert (tmp_path / "smoke_logs" / "cartpole-zero_dqn_expert_200_0" / "progress.csv").exists()
+    assert (tmp_path / "logs" / "smoke" / "cartpole-zero_dqn_expert_200_0" / "progress.csv").exists()
 
     figures = tmp_path / "figures"
     table = main_output("plot", capsys, str(out), "--out", str(figures), "--table", "--diagnostics")
@@ -77,7 +90,7 @@ def test_smoke_mode_runs_every_algorithm(tmp_path, capsys):
     out = tmp_path / "smoke.csv"
     others = sorted(CARTPOLE_ALGORITHMS - set(RESUMED))
     assert len(others) > 10
-    run(str(BENCHMARKS / "run.py"), "--mode", "smoke", "--algos", *others, "--out", str(out), "--jobs", "1")
+    run(*RUNNER, "--mode", "smoke", "--algos", *others, "--out", str(out), "--jobs", "1")
     rows = list(csv.DictReader(out.read_text().splitlines()))
     assert {row["algo"] for row in rows} == set(others)
     assert all(sorted(row["env_steps"] for row in rows if row["algo"] == algo) == ["1000", "500"] for algo in others)
@@ -93,7 +106,7 @@ def test_smoke_mode_runs_every_continuous_algorithm(tmp_path, capsys):
     probe variants, ``icopro-sac-*``, differ only in arguments, which the cells snapshot test builds.)"""
     out = tmp_path / "smoke.csv"
     algos = ["icopro-sac", "labels-only-sac", "pvp-td3", "sac", "labeler"]
-    run(str(BENCHMARKS / "run.py"), "--mode", "smoke", "--tasks", "pendulum-spin", "--algos", *algos, "--out", str(out))
+    run(*RUNNER, "--mode", "smoke", "--tasks", "pendulum-spin", "--algos", *algos, "--out", str(out))
     rows = list(csv.DictReader(out.read_text().splitlines()))
     assert {row["algo"] for row in rows} == set(algos)
     continuous = {name for name in ALGOS if ALGOS[name].runs_on("pendulum-spin")}
@@ -115,7 +128,7 @@ def test_interrupted_run_is_made_again(tmp_path):
     # A run that stopped after its first evaluation (the smoke task ends at 1000 steps).
     partial = "cartpole-zero,pvp,expert,200,0,500,10,10,9.5,0.5,0.0,1.0,300.0,abc"
     out.write_text(f"{header}\n{partial}\n")
-    stdout = run(str(BENCHMARKS / "run.py"), "--mode", "smoke", "--algos", "pvp", "--out", str(out), "--jobs", "1")
+    stdout = run(*RUNNER, "--mode", "smoke", "--algos", "pvp", "--out", str(out), "--jobs", "1")
     assert "1 to run" in stdout
     rows = list(csv.DictReader(out.read_text().splitlines()))
     assert [row["env_steps"] for row in rows] == ["500", "1000"] and rows[0]["commit"] != "abc"
@@ -150,7 +163,8 @@ def test_cost_benchmark_reports_ratios(tmp_path):
 def test_every_task_env_and_labeler_work_together():
     """Each task's training env gives its labeler what it needs (e.g. the RAM of Atari games) to act on its steps."""
     import numpy as np
-    from tasks import TASKS
+
+    from sb3_icopro.benchmark.tasks import TASKS
 
     for name, task in TASKS.items():
         env = task.make_env(0, True)
@@ -170,7 +184,7 @@ def test_every_task_env_and_labeler_work_together():
 
 def test_label_fit_reports_each_finetune_setting(tmp_path):
     out = tmp_path / "fit.json"
-    run(str(BENCHMARKS / "label_fit.py"), "--task", "cartpole-zero", "--iterations", "2", "--epochs", "5", "--out", str(out))
+    run(str(STUDIES / "label_fit.py"), "--task", "cartpole-zero", "--iterations", "2", "--epochs", "5", "--out", str(out))
     report = json.loads(out.read_text())
     assert report["labels"] == sum(report["correction_actions"]) + sum(report["all_good_actions"]) > 0
     settings = {(fit["finetune_learning_rate"], fit["correction_share"]) for fit in report["fits"]}
@@ -241,7 +255,7 @@ def _synthetic_rows() -> list[dict[str, object]]:
 
 
 def test_labels_to_target_on_a_synthetic_csv(tmp_path):
-    import labels_to_target as ltt
+    from sb3_icopro.benchmark import labels_to_target as ltt
 
     out = tmp_path / "selection.csv"
     with open(out, "w", newline="") as file:
@@ -266,9 +280,8 @@ def test_labels_to_target_on_a_synthetic_csv(tmp_path):
     # With a target the expert's JSON score sets (no labeler rows), and through the command line.
     assert ltt.reference_scores(frame[frame["algo"] != "labeler"], {"cartpole-zero": 400.0})["score"].tolist() == [400.0]
     figures = tmp_path / "figures"
-    text = run(
-        str(BENCHMARKS / "labels_to_target.py"), str(out), "--table", "--out", str(figures), "--runs", str(tmp_path / "r.csv")
-    )
+    runs = tmp_path / "r.csv"
+    text = run("-m", "sb3_icopro.benchmark.labels_to_target", str(out), "--table", "--out", str(figures), "--runs", str(runs))
     assert (figures / "labels_to_target_cartpole-zero.png").stat().st_size > 10_000
     assert "Target: 90% of 500.0 (expert labeler rows) = 450.0." in text
     assert "| icopro-uncertainty | 2/2 | 150 +- " in text and "| +57% | 500.0 +- 0.0 | 2 |" in text
@@ -280,7 +293,7 @@ def test_labels_to_target_on_a_synthetic_csv(tmp_path):
 
 def test_labels_to_target_sets_targets_below_negative_scores():
     """Pendulum's returns are negative: 90% of the expert's -162 is -146, above the expert; the target is below."""
-    import labels_to_target as ltt
+    from sb3_icopro.benchmark import labels_to_target as ltt
 
     assert ltt.target_of(500.0, 0.9) == 450.0
     assert ltt.target_of(-162.0, 0.9) == pytest.approx(-178.2)
@@ -290,10 +303,11 @@ def test_labels_to_target_sets_targets_below_negative_scores():
 
 def test_the_oracle_labeler_is_the_committed_dqn_and_exists_only_where_one_was_trained():
     import gymnasium as gym
-    from run import RunSpec, labeler_policy, matrix
     from stable_baselines3 import DQN
-    from tasks import ORACLE_CHECKPOINTS, TASKS, labeler_spec, make_labeler
 
+    from sb3_icopro.benchmark.run import labeler_policy
+    from sb3_icopro.benchmark.spec import RunSpec, matrix
+    from sb3_icopro.benchmark.tasks import ORACLE_CHECKPOINTS, TASKS, labeler_spec, make_labeler
     from sb3_icopro.labelers import OracleLabeler
 
     task = TASKS["highway-fast-20k"]
@@ -321,10 +335,11 @@ def test_the_oracle_labeler_is_the_committed_dqn_and_exists_only_where_one_was_t
 def test_the_continuous_oracle_is_the_committed_sac_correcting_beyond_the_experts_tolerance():
     import gymnasium as gym
     import numpy as np
-    from run import RunSpec, labeler_policy
     from stable_baselines3 import SAC
-    from tasks import ORACLE_CHECKPOINTS, TASKS, make_labeler
 
+    from sb3_icopro.benchmark.run import labeler_policy
+    from sb3_icopro.benchmark.spec import RunSpec
+    from sb3_icopro.benchmark.tasks import ORACLE_CHECKPOINTS, TASKS, make_labeler
     from sb3_icopro.labelers import OracleLabeler
 
     task = TASKS["highway-continuous"]
@@ -343,8 +358,8 @@ def test_the_continuous_oracle_is_the_committed_sac_correcting_beyond_the_expert
 
 
 def test_selection_variants_are_icopro_with_a_uniform_share():
-    from tasks import ALGOS, SELECTION_VARIANTS
-
+    from sb3_icopro.benchmark.variants import ALGORITHMS as ALGOS
+    from sb3_icopro.benchmark.variants import SELECTION_VARIANTS
     from sb3_icopro.common.query_selection import MixtureSelector, make_selector
 
     names = ["icopro-uncertainty", "icopro-disagreement", "icopro-td-error", "icopro-novelty"]
@@ -360,17 +375,17 @@ def test_selection_variants_are_icopro_with_a_uniform_share():
 def test_every_cell_builds_what_the_snapshot_says():
     """Each task x algorithm x labeler builds the model, env, labeler and evaluation of tests/data/benchmark_cells.json
     (written at commit 7875b37, before the settings moved to zoo_configs/), so the results in docs/results.md stay
-    reproducible; after a deliberate change, rewrite it with ``python benchmarks/cells.py --out
+    reproducible; after a deliberate change, rewrite it with ``python -m sb3_icopro.benchmark.cells --out
     tests/data/benchmark_cells.json`` and say why in the commit. In a process of its own: importing rl-zoo3, as other
     tests do, replaces gymnasium's TimeLimit, which the benchmark's envs never had."""
     snapshot = pathlib.Path(__file__).parent / "data" / "benchmark_cells.json"
     assert len(json.loads(snapshot.read_text())["cells"]) == 696
-    assert "all 696 cells as in" in run(str(BENCHMARKS / "cells.py"), "--check", str(snapshot))
+    assert "all 696 cells as in" in run("-m", "sb3_icopro.benchmark.cells", "--check", str(snapshot))
 
 
 # ------------------------------------------------------------------------- the same runs through the command line
 def _zoo_manager(command: list[str], log_folder: pathlib.Path):
-    """rl-zoo3's experiment manager as ``python -m sb3_icopro.train`` sets it up from ``command`` (run.py's
+    """rl-zoo3's experiment manager as ``python -m sb3_icopro.train`` sets it up from ``command`` (the benchmark's
     train_command), with the hyperparameters read and preprocessed."""
     import argparse
 
@@ -411,7 +426,7 @@ def _zoo_manager(command: list[str], log_folder: pathlib.Path):
 def _comparable(cls, policy, kwargs: dict) -> dict:
     """What the model is built with, with rl-zoo3's constant learning-rate schedules as their value and the policy
     resolved from its alias; printing (verbose) aside."""
-    import cells
+    from sb3_icopro.benchmark import cells
 
     if isinstance(policy, str):
         policy = cls.policy_aliases[policy]
@@ -422,10 +437,11 @@ def _comparable(cls, policy, kwargs: dict) -> dict:
 
 
 def _rollout(venv) -> str:
-    """The digest of a seeded rollout (benchmarks/cells.py); rl-zoo3's VecTransposeImage is left out, which the
-    benchmark's model adds itself."""
-    import cells
+    """The digest of a seeded rollout (sb3_icopro.benchmark.cells); rl-zoo3's VecTransposeImage is left out, which
+    the benchmark's model adds itself."""
     from stable_baselines3.common.vec_env import VecTransposeImage
+
+    from sb3_icopro.benchmark import cells
 
     return cells.describe_env(venv.venv if isinstance(venv, VecTransposeImage) else venv)["rollout_sha256"]
 
@@ -435,11 +451,12 @@ TASK_NAMES = ["cartpole-zero", "highway-fast", "highway-fast-20k", "pong", "free
 
 @pytest.mark.parametrize("task_name", TASK_NAMES)
 def test_the_train_command_builds_what_the_benchmark_builds(task_name, tmp_path):
-    """For every trained cell of the task, ``run.py --commands``' command line makes rl-zoo3 build the model of the
+    """For every trained cell of the task, ``--commands``' command line makes rl-zoo3 build the model of the
     benchmark's run (class, policy, every constructor argument, the labeler), for the same env steps, on the same
     training and evaluation envs (the same seeded rollouts)."""
-    import run as harness
-    from tasks import ALGOS, LABELERS, TASKS, labeler_runs_on
+    from sb3_icopro.benchmark import run as harness
+    from sb3_icopro.benchmark.commands import train_command
+    from sb3_icopro.benchmark.tasks import LABELERS, TASKS, labeler_runs_on
 
     task = TASKS[task_name]
     env = task.make_env(0, False)
@@ -449,7 +466,7 @@ def test_the_train_command_builds_what_the_benchmark_builds(task_name, tmp_path)
         for labeler in (name for name in LABELERS if labeler_runs_on(name, task_name)):
             spec = harness.RunSpec(task_name, algo_name, labeler, 700, 1, "full")
             cls, policy, kwargs = harness.model_arguments(spec, action_space)
-            command = harness.train_command(spec, action_space)
+            command = train_command(spec, action_space)
             assert command is not None
             manager, zoo_kwargs = _zoo_manager(command, tmp_path)
             zoo_policy = zoo_kwargs.pop("policy")
@@ -459,11 +476,11 @@ def test_the_train_command_builds_what_the_benchmark_builds(task_name, tmp_path)
     for training in (True, False):
         zoo_env = manager.create_envs(1, eval_env=not training, no_log=True)
         assert _rollout(zoo_env) == _rollout(task.make_env(manager.seed, training)), (task_name, training)
-    assert harness.train_command(harness.RunSpec(task_name, "labeler", "expert", 700, 1, "full"), action_space) is None
+    assert train_command(harness.RunSpec(task_name, "labeler", "expert", 700, 1, "full"), action_space) is None
 
 
 def test_the_train_command_trains_the_benchmarks_network(tmp_path, capsys):
-    """One cheap cell end to end: ``python -m sb3_icopro.train`` with the command ``run.py --commands`` prints for
+    """One cheap cell end to end: ``python -m sb3_icopro.train`` with the command ``--commands`` prints for
     it (cartpole-zero, icopro, expert, smoke mode: 1,000 steps) trains the benchmark's network, bit for bit, and
     collects the same labels."""
     import numpy as np
@@ -482,13 +499,13 @@ def test_the_train_command_trains_the_benchmarks_network(tmp_path, capsys):
     # The benchmark's run, as run.py builds it, in a process of its own (one torch thread, as run.py sets).
     bench_model = tmp_path / "bench.zip"
     script = (
-        "import sys, torch; sys.path.insert(0, sys.argv[1]); torch.set_num_threads(1); import run; "
+        "import sys, torch; torch.set_num_threads(1); import gymnasium as gym; from sb3_icopro.benchmark import run; "
         "spec = run.RunSpec('cartpole-zero', 'icopro', 'expert', 200, 0, 'smoke'); "
-        "cls, policy, kwargs = run.model_arguments(spec, run.gym.spaces.Discrete(2)); "
+        "cls, policy, kwargs = run.model_arguments(spec, gym.spaces.Discrete(2)); "
         "model = cls(policy, run.TASKS['cartpole-zero'].make_env(0, True), **kwargs); "
-        "model.learn(run.TASKS['cartpole-zero'].timesteps['smoke']); model.save(sys.argv[2])"
+        "model.learn(run.TASKS['cartpole-zero'].timesteps['smoke']); model.save(sys.argv[1])"
     )
-    run("-c", script, str(BENCHMARKS), str(bench_model))
+    run("-c", script, str(bench_model))
 
     ours, theirs = ICoPro.load(bench_model), ICoPro.load(cli_model)
     assert ours.num_timesteps == theirs.num_timesteps == 1000 and ours.iteration == theirs.iteration == 2
@@ -509,13 +526,14 @@ def test_the_train_command_trains_the_benchmarks_network(tmp_path, capsys):
 
 def test_the_documented_train_commands_are_those_of_benchmark_runs():
     """Each ``python -m sb3_icopro.train`` command beside a table of docs/results.md (and in docs/zoo.md) is what
-    ``run.py --commands`` prints for a run of the benchmark, so the docs cannot drift from the configs."""
+    ``--commands`` prints for a run of the benchmark, so the docs cannot drift from the configs."""
     import itertools
     import re
     import shlex
 
-    import run as harness
-    from tasks import ALGOS, LABELERS, TASKS, labeler_runs_on
+    from sb3_icopro.benchmark import run as harness
+    from sb3_icopro.benchmark.commands import train_command
+    from sb3_icopro.benchmark.tasks import LABELERS, TASKS, labeler_runs_on
 
     docs = BENCHMARKS.parent / "docs"
     documented = []
@@ -535,7 +553,7 @@ def test_the_documented_train_commands_are_those_of_benchmark_runs():
         algos = [name for name, algo in ALGOS.items() if algo.runs_on(task_name)]
         labelers = [name for name in LABELERS if labeler_runs_on(name, task_name)]
         for mode, algo, labeler, budget in itertools.product(("full", "long"), algos, labelers, budgets):
-            command = harness.train_command(harness.RunSpec(task_name, algo, labeler, budget, 0, mode), action_space)
+            command = train_command(harness.RunSpec(task_name, algo, labeler, budget, 0, mode), action_space)
             commands.add(shlex.join(command or []))
     for command in documented:
         assert shlex.join(command) in commands, shlex.join(command)
@@ -544,7 +562,7 @@ def test_the_documented_train_commands_are_those_of_benchmark_runs():
 def test_finetune_fit_reports_each_label_loss_per_iteration(tmp_path):
     out = tmp_path / "fit.json"
     run(
-        str(BENCHMARKS / "finetune_fit.py"),
+        str(STUDIES / "finetune_fit.py"),
         "--steps",
         "1000",
         "--budget",
@@ -564,7 +582,7 @@ def test_finetune_fit_reports_each_label_loss_per_iteration(tmp_path):
 def test_bc_ceiling_fits_each_variant_and_scale(tmp_path):
     out = tmp_path / "bc.json"
     run(
-        str(BENCHMARKS / "bc_ceiling.py"), "--task", "cartpole-zero", "--labels", "20", "--held-out", "30",
+        str(STUDIES / "bc_ceiling.py"), "--task", "cartpole-zero", "--labels", "20", "--held-out", "30",
         "--episodes", "1", "--observations", "raw", "standardized", "--variant", "wide-margin", '{"margin": 2.0}',
         "--out", str(out),
     )  # fmt: skip
@@ -585,7 +603,7 @@ def test_bc_ceiling_fits_each_variant_and_scale(tmp_path):
 def test_bc_ceiling_fits_box_actions_within_the_label_tolerance(tmp_path):
     out = tmp_path / "bc.json"
     run(
-        str(BENCHMARKS / "bc_ceiling.py"), "--task", "pendulum-spin", "--labels", "20", "--held-out", "30",
+        str(STUDIES / "bc_ceiling.py"), "--task", "pendulum-spin", "--labels", "20", "--held-out", "30",
         "--episodes", "1", "--expert-dimensions", "0", "--out", str(out),
     )  # fmt: skip
     report = json.loads(out.read_text())
@@ -605,8 +623,15 @@ def test_bc_ceiling_fits_box_actions_within_the_label_tolerance(tmp_path):
 def test_bc_ceiling_labelled_rollout_follows_the_policy_and_labels_with_the_expert():
     """The states are those the given policy reaches; each label is the expert's action there (DAgger's labels)."""
     import numpy as np
-    from bc_ceiling import expert_action, expert_states, labelled_rollout
-    from tasks import TASKS
+
+    from sb3_icopro.benchmark.tasks import TASKS
+
+    bc_ceiling = study("bc_ceiling")
+    expert_action, expert_states, labelled_rollout = (
+        bc_ceiling.expert_action,
+        bc_ceiling.expert_states,
+        bc_ceiling.labelled_rollout,
+    )
 
     task = TASKS["pendulum-spin"]
     expert = task.make_expert("policy")
@@ -630,7 +655,12 @@ def test_bc_ceiling_labelled_rollout_follows_the_policy_and_labels_with_the_expe
 
 
 def test_bc_ceiling_dagger_fit_reports_its_own_states():
-    from bc_ceiling import episode_end_summary, expert_states, fit_and_score
+    bc_ceiling = study("bc_ceiling")
+    episode_end_summary, expert_states, fit_and_score = (
+        bc_ceiling.episode_end_summary,
+        bc_ceiling.expert_states,
+        bc_ceiling.fit_and_score,
+    )
 
     observations, actions, _ = expert_states("pendulum-spin", 0, 20)
     fit = fit_and_score("pendulum-spin", 0, observations, actions, 1, overrides={"finetune_max_epochs": 30}, dagger_rounds=1)

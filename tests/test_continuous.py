@@ -259,8 +259,6 @@ def test_highway_continuous_lane_offsets_are_the_ego_lane_coordinates_and_leave_
 
 def test_highway_continuous_expert_gains_set_how_sharply_it_steers():
     """Off the lane's centre, lower gains steer back more gently; the defaults are highway-env's controller's."""
-    import pathlib
-    import sys
 
     from sb3_icopro.experts.highway_continuous import KP_HEADING, KP_LATERAL
 
@@ -277,8 +275,7 @@ def test_highway_continuous_expert_gains_set_how_sharply_it_steers():
     gentle_steer = gentle.control(obs, lane, 25.0)[1]
     assert np.sign(gentle_steer) == np.sign(sharp_steer) and 0 < abs(gentle_steer) < abs(sharp_steer)
     # The benchmark's experts take the same settings (bc_ceiling.py's --expert-settings).
-    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "benchmarks"))
-    from tasks import TASKS
+    from sb3_icopro.benchmark.tasks import TASKS
 
     built = TASKS["highway-continuous"].make_expert("policy", lateral_gain=0.5)
     assert built.lateral_gain == 0.5 and built.heading_gain == KP_HEADING

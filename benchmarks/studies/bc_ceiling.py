@@ -1,14 +1,16 @@
 """How well can the task's network imitate the expert at all? Behaviour cloning on the expert's own states.
 
-    python benchmarks/bc_ceiling.py --task highway-fast-20k --labels 1000 3000 10000 --out benchmarks/results/bc_ceiling.json
+    python benchmarks/studies/bc_ceiling.py --task highway-fast-20k --labels 1000 3000 10000 \
+        --out benchmarks/studies/results/bc_ceiling.json
 
 ICoPro's labels lie on the agent's states, a few per segment. This measures the ceiling that leaves out: the expert
 drives the task's training env for ``max(--labels)`` steps, and a fresh copy of the task's ICoPro network (same
 seed, same settings) is fitted by ICoPro's own finetune phase (large-margin loss, the task's learning rate, epochs
 and target accuracy) to the first N of those states, each labelled with the expert's action. Each fitted network's
-greedy policy is then scored on the benchmark's evaluation episodes (``run.evaluate``, the same seeds as a run's),
-beside the expert's own score on them. If the network cannot reach the expert's return from many labels on the
-expert's own states, the gap to the expert is the network's (or the observation's), not the corrections'.
+greedy policy is then scored on the benchmark's evaluation episodes (:func:`~sb3_icopro.callbacks.evaluate_actor`,
+the same seeds as a run's), beside the expert's own score on them. If the network cannot reach the expert's return
+from many labels on the expert's own states, the gap to the expert is the network's (or the observation's), not the
+corrections'.
 
 On a continuous task (``--task highway-continuous``, ``pendulum-spin``) the network is ICoProSAC's, fitted by its
 finetune phase (the actor's label loss; the critics have no rejected action to rank the label above), and a label
@@ -34,17 +36,17 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
-import sys
 import time
 from typing import Any
 
 import numpy as np
 import torch as th
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-
-from run import RunSpec, commit_hash, evaluate, model_arguments, write_report
-from tasks import TASKS
+from sb3_icopro.benchmark.reports import commit_hash, write_report
+from sb3_icopro.benchmark.run import model_arguments
+from sb3_icopro.benchmark.spec import RunSpec
+from sb3_icopro.benchmark.tasks import TASKS
+from sb3_icopro.callbacks import evaluate_actor
 
 
 def expert_states(
@@ -313,12 +315,13 @@ def fit_and_score(
             accuracies["held_out_crash_choices"] = round(float(np.mean(gap > penalty / 2)), 4)
     ends: list[dict[str, Any]] = []
     own_states = ClosedLoop(task, expert, greedy)
-    true_return, true_std, _ = evaluate(own_states, eval_env, n_episodes, ends)
+    evaluation = evaluate_actor(own_states, eval_env, n_episodes, ends)
+    true_return, true_std = evaluation.mean_true_reward, evaluation.std_true_reward
     mixed: dict[str, float] = {}
     for dimensions in expert_dimensions:
         policy = with_expert_dimensions(greedy, task, list(dimensions), expert_settings or {})
         key = "true_return_expert_" + "_".join(str(d) for d in dimensions)
-        mixed[key] = round(evaluate(policy, task.make_env(seed + 10_000, False), n_episodes)[0], 3)
+        mixed[key] = round(evaluate_actor(policy, task.make_env(seed + 10_000, False), n_episodes).mean_true_reward, 3)
     return {
         "labels": n_labels,
         "dagger_rounds": dagger_rounds,
@@ -394,7 +397,8 @@ def main(argv: list[str] | None = None) -> None:
 
     expert = task.make_expert("policy", **args.expert_settings)
     expert_ends: list[dict[str, Any]] = []
-    expert_eval, expert_std, _ = evaluate(expert_act, task.make_env(args.seed + 10_000, False), n_episodes, expert_ends)
+    expert_evaluation = evaluate_actor(expert_act, task.make_env(args.seed + 10_000, False), n_episodes, expert_ends)
+    expert_eval, expert_std = expert_evaluation.mean_true_reward, expert_evaluation.std_true_reward
     report: dict[str, Any] = {
         "task": args.task,
         "seed": args.seed,

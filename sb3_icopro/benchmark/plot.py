@@ -1,12 +1,12 @@
 """Figures and tables from a benchmark CSV.
 
-    python benchmarks/plot.py benchmarks/results/full.csv --out docs/images      # one PNG per task and axis
-    python benchmarks/plot.py benchmarks/results/full.csv --table                # markdown table on stdout
-    python benchmarks/plot.py benchmarks/results/long.csv --out docs/images --suffix _long
-    python benchmarks/plot.py benchmarks/results/highway20k.csv --out docs/images --diagnostics
+    python -m sb3_icopro.benchmark.plot benchmarks/results/full.csv --out docs/images      # one PNG per task and axis
+    python -m sb3_icopro.benchmark.plot benchmarks/results/full.csv --table                # markdown table on stdout
+    python -m sb3_icopro.benchmark.plot benchmarks/results/long.csv --out docs/images --suffix _long
+    python -m sb3_icopro.benchmark.plot benchmarks/results/highway20k.csv --out docs/images --diagnostics
 
 Curves are the mean over seeds of the true return, with a 95% confidence band (t-interval over seeds), against
-env steps and against labels used. ``--diagnostics`` also draws, from the runs' SB3 logs (``<csv stem>_logs/``),
+env steps and against labels used. ``--diagnostics`` also draws, from the runs' SB3 logs (``logs/<csv stem>/``),
 whether the labels stick: the greedy policy's agreement with the labels after finetune and after propagation, the
 margin by which corrections win, how often the labeler disagrees with the agent, and the greedy actions.
 """
@@ -23,6 +23,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 from scipy import stats
+
+from sb3_icopro.benchmark.paths import log_folder
 
 PROXY_ONLY = ("dqn", "dqn-attention", "sac")
 """The algorithms that learn from the proxy reward alone (no labeler): named without one."""
@@ -137,11 +139,11 @@ DIAGNOSTIC_PANELS = (
 
 
 def load_diagnostics(csv_path: pathlib.Path, logs: pathlib.Path | None = None) -> pd.DataFrame:
-    """Every iteration's logged values of every run of a benchmark CSV, from ``<csv stem>_logs/<key>/progress.csv``.
+    """Every iteration's logged values of every run of a benchmark CSV, from ``logs/<csv stem>/<key>/progress.csv``.
 
     :return: one row per iteration, with the run's key fields; empty when there are no logs
     """
-    logs = logs or csv_path.with_name(f"{csv_path.stem}_logs")
+    logs = logs or log_folder(csv_path)
     frames = []
     for progress in sorted(logs.glob("*/progress.csv")):
         parts = progress.parent.name.split("_")

@@ -1,6 +1,7 @@
 """Can the task's network fit the labels a run collects? The finetune phase measured apart from learning.
 
-    python benchmarks/label_fit.py --task freeway --iterations 4 --out benchmarks/results/label_fit_freeway.json
+    python benchmarks/studies/label_fit.py --task freeway --iterations 4 \
+        --out benchmarks/studies/results/label_fit_freeway.json
 
 Runs ICoPro for ``--iterations`` iterations with the task's settings and the ``expert`` labeler, then fits a fresh
 copy of the task's network (same seed, same initial weights) to the labels held, once per finetune setting of the
@@ -15,19 +16,15 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
-import sys
 import time
 from typing import Any
 
 import numpy as np
 import torch as th
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-
-from run import commit_hash
-from tasks import ALGOS, TASKS, algo_kwargs, make_labeler, policy_of
-
 from sb3_icopro import ICoPro
+from sb3_icopro.benchmark.reports import commit_hash
+from sb3_icopro.benchmark.tasks import ALGOS, TASKS, algo_kwargs, make_labeler, policy_of
 from sb3_icopro.common.diagnostics import label_fit
 
 GRID = [(1e-4, None), (1e-4, 0.5), (1e-3, None), (1e-3, 0.5)]

@@ -1,12 +1,13 @@
-"""The benchmark's tasks, algorithms and labelers, sized for a 2-core CPU.
+"""The benchmark's tasks, its headline algorithms and its labelers, sized for a 2-core CPU.
 
 Every setting of a task lives in ``zoo_configs/<algo>.yml``, under the task's own env id (``Task.env_id``, e.g.
 ``sb3_icopro/BenchmarkCartPoleZero-v1``): the env (``env_kwargs``, ``env_wrapper``, ``eval_env_wrapper``,
 ``frame_stack``), the policy, the hyperparameters, the labeler and the env steps of the full mode (``n_timesteps``).
-So ``python -m sb3_icopro.train`` with that id trains what a cell of the benchmark trains (``run.py --commands``
-prints the command of each run). What stays here is what the command line has no entry for: the other modes' env
-steps, the evaluation schedule, the algorithm variants (small overrides of an entry) and the labeler variants (small
-changes to the entry's labeler).
+So ``python -m sb3_icopro.train`` with that id trains what a cell of the benchmark trains
+(``python -m sb3_icopro.benchmark --commands`` prints the command of each run). What stays here is what the command
+line has no entry for: the other modes' env steps, the evaluation schedule, the algorithms (small overrides of an
+entry; the one-change variants are in :mod:`sb3_icopro.benchmark.variants`) and the labeler variants (small changes
+to the entry's labeler).
 """
 
 from __future__ import annotations
@@ -14,7 +15,6 @@ from __future__ import annotations
 import copy
 import functools
 import inspect
-import pathlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, cast
@@ -32,14 +32,16 @@ from stable_baselines3.dqn.policies import DQNPolicy
 
 import sb3_icopro.envs  # noqa: F401  (registers the task ids)
 from sb3_icopro import PVP, PVPTD3, RLIF, DQfD, ICoPro, ICoProSAC
+from sb3_icopro.benchmark.paths import ORACLES
 from sb3_icopro.common.policies import DUELING_POLICY_ALIASES
+from sb3_icopro.configs import CONFIG_DIR
 from sb3_icopro.experts import ScriptedExpert
 from sb3_icopro.labelers import Labeler
 from sb3_icopro.zoo.specs import build_from_spec, import_object
 
 MODES = ("smoke", "quick", "full", "long")
-ZOO_CONFIGS = pathlib.Path(__file__).resolve().parent.parent / "zoo_configs"
-"""The repository's rl-zoo3 configs, ``<algo>.yml``, which hold the tasks' settings."""
+ZOO_CONFIGS = CONFIG_DIR
+"""The rl-zoo3 configs, ``<algo>.yml``, which hold the tasks' settings (the repository's ``zoo_configs/``)."""
 
 # Keys of a zoo entry that describe the env or the run, not the model; the labeler and the label budget are the
 # matrix's labeler and budget dimensions; rl-zoo3's action noise keys become ``action_noise`` (:func:`action_noise`).
@@ -185,9 +187,8 @@ TASKS: dict[str, Task] = {
         eval_episodes={"smoke": 1, "quick": 2, "full": 3, "long": 3},
         cost="PongNoFrameskip-v4, SmallAtariCNN on CPU, two runs sharing the cores: ~5 min per 30k-step run",
     ),
-    # Freeway: the proxy (the sign-clipped score) is the score itself, but it is sparse: a crossing takes ~45 UP
-    # steps through ten lanes of cars, so an epsilon-greedy agent seldom sees a reward at this scale. Episodes are
-    # whole games (2,048 agent steps); one iteration is about one game.
+    # Freeway: the proxy (the sign-clipped score) is sparse. Episodes are whole games (2,048 agent steps); one
+    # iteration is about one game.
     "freeway": Task(
         name="freeway",
         env_id="sb3_icopro/BenchmarkFreeway-v4",
@@ -196,9 +197,8 @@ TASKS: dict[str, Task] = {
         eval_episodes={"smoke": 1, "quick": 1, "full": 2, "long": 2},
         cost="FreewayNoFrameskip-v4, SmallAtariCNN on CPU: 35-58 min per ICoPro run, 9-28 min per PVP or DQN run",
     ),
-    # Continuous actions (issue 15): ICoProSAC and its baselines. The proxies mislead: SAC on the Pendulum spin proxy
-    # spins (true return -1583 after 10k steps, against -173 on the true reward: benchmarks/proxy_greedy.py). The
-    # smoke mode's 400 steps are SAC's; ICoPro's runs make their first whole iteration (1,000 steps) and stop.
+    # Continuous actions: ICoProSAC and its baselines, each task with a proxy that misleads. The smoke mode's 400
+    # steps are SAC's; ICoPro's runs make their first whole iteration (1,000 steps) and stop.
     "pendulum-spin": Task(
         name="pendulum-spin",
         env_id="sb3_icopro/BenchmarkPendulumSpin-v1",
@@ -243,91 +243,34 @@ class Algo:
         return TASKS[task].continuous == self.continuous and (not self.only_tasks or task in self.only_tasks)
 
 
-# Query selection (docs/icopro.md, "Query selection"): ``"<name>+uniform"`` keeps a quarter of each iteration's queries
-# uniform, so that the scores pick most segments (7 of 10 on CartPole, 22 of 30 on highway-fast-20k) and no part of
-# the state space goes unqueried for long when the scores are wrong, as they are early on with an untrained network.
-SELECTION_VARIANTS = ("uncertainty", "disagreement", "td_error", "novelty")
-HIGHWAY_TASKS = ("highway-fast", "highway-fast-20k")
-# As a zoo entry would say it (a spec: built by algo_kwargs, and by sb3_icopro.train from -params).
-EGO_ATTENTION_POLICY_KWARGS = {
-    "features_extractor_class": {"class": "sb3_icopro.common.torch_layers.EgoAttentionExtractor", "call": False}
-}
-
 ALGOS: dict[str, Algo] = {
     "icopro": Algo(ICoPro, "icopro"),
     "icopro-no-finetune": Algo(ICoPro, "icopro", {"use_finetune": False}),
     "icopro-no-pseudo": Algo(ICoPro, "icopro", {"use_pseudo_labels": False}),
     # Behaviour cloning on the same labels with the margin loss (and the pseudo-label term): no proxy reward.
     "labels-only": Algo(ICoPro, "icopro", {"use_td": False}),
-    # One change each from the task's settings, to test one cause at a time.
-    "icopro-start-cut": Algo(ICoPro, "icopro", {"segment_alignment": "start"}),
-    "icopro-ft-lr-1e-4": Algo(ICoPro, "icopro", {"finetune_learning_rate": 1e-4}),
-    "icopro-10-queries": Algo(ICoPro, "icopro", {"queries_per_iteration": 10}),
-    "icopro-60-queries": Algo(ICoPro, "icopro", {"queries_per_iteration": 60}),
-    "icopro-mlp-64": Algo(ICoPro, "icopro", {"policy": "MlpPolicy"}),
-    # Q learns rescaled returns (the transformed Bellman operator of Ape-X DQfD), so the margin is in their units.
-    "icopro-value-rescaling": Algo(ICoPro, "icopro", {"value_rescaling": True}),
-    # The task's network with an ego-attention features extractor over the vehicle rows (highway only): issue 16.
-    **{
-        f"{name}-attention": Algo(
-            cls, config, {**kwargs, "policy_kwargs": EGO_ATTENTION_POLICY_KWARGS}, uses_labels, HIGHWAY_TASKS
-        )
-        for name, (cls, config, kwargs, uses_labels) in {
-            "icopro": (ICoPro, "icopro", {}, True),
-            "labels-only": (ICoPro, "icopro", {"use_td": False}, True),
-            "dqn": (DQN, "dqn", {}, False),
-        }.items()
-    },
-    # Corrections get half the label losses' weight, however many "all good" labels there are.
-    "icopro-balanced": Algo(ICoPro, "icopro", {"correction_share": 0.5}),
-    # ICoPro with the task's settings, its queries chosen by a selector's score (and a uniform share): issue 14.
-    **{
-        f"icopro-{name.replace('_', '-')}": Algo(ICoPro, "icopro", {"query_selection": f"{name}+uniform"})
-        for name in SELECTION_VARIANTS
-    },
     "dqfd": Algo(DQfD, "dqfd"),
     "pvp": Algo(PVP, "pvp"),
     "rlif": Algo(RLIF, "rlif"),
     # DQN on the proxy reward: same network, learning rate, batch and replay as the others, with DQN's own
     # exploration schedule (epsilon 0.001 from the start and no labels would leave it no exploration at all).
     "dqn": Algo(DQN, "dqn", uses_labels=False),
-    # Continuous actions (issue 15), on the continuous tasks only: ICoProSAC, its labels-only variant (the margin and
+    # Continuous actions, on the continuous tasks only: ICoProSAC, its labels-only variant (the margin and
     # pseudo-label losses without SAC's), PVP on TD3, and SB3's SAC on the proxy reward (no labels).
     "icopro-sac": Algo(ICoProSAC, "icopro_sac", continuous=True),
     "labels-only-sac": Algo(ICoProSAC, "icopro_sac", {"use_td": False}, continuous=True),
-    # One gradient step per env step in the propagation phase (SAC's own rate) instead of one pass over the recent
-    # transitions (ICoPro's reference): 1,000 steps an iteration against 4-40.
-    "icopro-sac-sac-steps": Algo(ICoProSAC, "icopro_sac", {"gradient_steps": 1000}, continuous=True),
-    # The actor's label terms measured on its squashed action (ICoProSAC's first default; the gradient vanishes where
-    # the actor saturates), against the default "unsquashed", measured before the tanh.
-    "icopro-sac-squashed": Algo(ICoProSAC, "icopro_sac", {"label_loss_space": "squashed"}, continuous=True),
-    # The entropy coefficient learned from 0.1 instead of SAC's 1.0: with one propagation pass (about 220 updates in a
-    # run) it stays near its initial value, and the states collected and labeled are those of a near-uniform policy.
-    "icopro-sac-ent-0.1": Algo(ICoProSAC, "icopro_sac", {"ent_coef": "auto_0.1"}, continuous=True),
-    # SAC's gradient steps, its actor loss scaled as TD3+BC scales its Q term (2.5 / mean |Q|) against the labels'.
-    "icopro-sac-q-normalized": Algo(
-        ICoProSAC, "icopro_sac", {"gradient_steps": 1000, "actor_q_normalization": 2.5}, continuous=True
-    ),
-    # The entropy start that met the goal on Pendulum, its queries chosen by a selector's score (and a uniform
-    # share): issue 14's selectors with continuous actions (icopro-sac-ent-0.1 is their uniform baseline).
-    **{
-        f"icopro-sac-ent-0.1-{name.replace('_', '-')}": Algo(
-            ICoProSAC, "icopro_sac", {"ent_coef": "auto_0.1", "query_selection": f"{name}+uniform"}, continuous=True
-        )
-        for name in SELECTION_VARIANTS
-    },
     "pvp-td3": Algo(PVPTD3, "pvp_td3", continuous=True),
     "sac": Algo(SAC, "sac", uses_labels=False, continuous=True),
 }
+"""The headline algorithms: ICoPro, its ablations and its baselines. The one-change variants are in
+:mod:`sb3_icopro.benchmark.variants`."""
 # Not trained: the labeler's own policy, evaluated like the others.
 LABELER_AS_POLICY = "labeler"
-ALGORITHM_NAMES = (*ALGOS, LABELER_AS_POLICY)
 
 
 LABELERS = ("expert", "noisy", "expert-earliest", "expert-3", "expert-all", "oracle")
 # The trained oracles of the ``oracle`` labeler, by task: SB3 models trained on the task's env with the true reward as
-# the reward (how: benchmarks/oracles/README.md). Committed, so that the runs that use them are reproducible.
-ORACLES = pathlib.Path(__file__).resolve().parent / "oracles"
+# the reward. Committed, so that the runs that use them are reproducible.
 ORACLE_CHECKPOINTS = {
     "highway-fast-20k": ORACLES / "highway_fast_20k_dqn.zip",
     "highway-continuous": ORACLES / "highway_continuous_sac.zip",
@@ -354,7 +297,7 @@ def labeler_spec(task: Task, algo: Algo, name: str, action_space: gym.spaces.Spa
     ``expert``: the entry's labeler: the scripted expert, correcting the state of largest value gap where the expert
     has values (the reference's rule), else the earliest disagreement; ``noisy``: the same, 30% of corrections
     random (uniform over the actions, or in the Box); ``expert-earliest``: the expert correcting the earliest
-    disagreement (sb3-icopro 0.1's rule for scripted experts); ``expert-3``: the expert correcting up to three states
+    disagreement; ``expert-3``: the expert correcting up to three states
     per segment (the three largest value gaps); ``expert-all``: the expert correcting every state of a segment where
     it disagrees; ``oracle``: a model trained on the true reward (:data:`ORACLE_CHECKPOINTS`, on the tasks that have
     one) instead of the scripted expert, labelling as :data:`ORACLE_SETTINGS` says (a DQN: one correction per

@@ -5,7 +5,7 @@ judged on the true return, beside SAC trained on the true reward with the same b
     python benchmarks/proxy_greedy.py --tasks highway-continuous --steps 5000
 
 SB3's SAC with its defaults, ``torch.set_num_threads(1)``; evaluation is deterministic, episode ``i`` of the
-evaluation with seed ``1000 + i``. Writes ``benchmarks/results/proxy_greedy.json``.
+evaluation with seed ``1000 + i``. Writes ``benchmarks/studies/results/proxy_greedy.json``.
 """
 
 from __future__ import annotations
@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     results: dict[str, Any] = json.loads(args.out.read_text()) if args.out.exists() else {}
-    command = "python benchmarks/proxy_greedy.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    command = "python benchmarks/studies/proxy_greedy.py " + " ".join(argv if argv is not None else sys.argv[1:])
     for task in args.tasks:
         entry = results.setdefault(task, {})
         for reward in ("proxy", "true"):

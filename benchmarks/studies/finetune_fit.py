@@ -3,10 +3,10 @@
     python benchmarks/finetune_fit.py                                   # Pendulum, labels only, seed 0: ~3 min
     python benchmarks/finetune_fit.py --algo icopro-sac --seed 1 --steps 5000
 
-Trains a benchmark cell (``benchmarks/tasks.py``: the task's zoo entry and labeler) for a few iterations once per
+Trains a benchmark cell (:mod:`sb3_icopro.benchmark.tasks`: the task's zoo entry and labeler) for a few iterations once per
 label loss and writes, per iteration, the finetune accuracy (the share of labels within ``label_tolerance`` after
 the phase), its epochs and the deterministic action's mean on the newest states, to
-``benchmarks/results/finetune_fit_<task>_<algo>_seed<seed>.json``. Read in docs/results.md, "Continuous actions".
+``benchmarks/studies/results/finetune_fit_<task>_<algo>_seed<seed>.json``. Read in docs/results.md, "Continuous actions".
 """
 
 from __future__ import annotations
@@ -20,12 +20,12 @@ import tempfile
 import time
 from typing import Any
 
-sys.path.insert(0, str(pathlib.Path(__file__).parent))
-
-from run import RunSpec, commit_hash, model_arguments
 from stable_baselines3.common.logger import configure
-from tasks import CONTINUOUS_TASKS, TASKS
 
+from sb3_icopro.benchmark.reports import commit_hash
+from sb3_icopro.benchmark.run import model_arguments
+from sb3_icopro.benchmark.spec import RunSpec
+from sb3_icopro.benchmark.tasks import CONTINUOUS_TASKS, TASKS
 from sb3_icopro.icopro_sac.icopro_sac import LABEL_LOSS_SPACES
 
 RESULTS = pathlib.Path(__file__).parent / "results"
@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> None:
 
     spec = RunSpec(args.task, args.algo, args.labeler, args.budget, args.seed, "full")
     result: dict[str, Any] = {
-        "command": "python benchmarks/finetune_fit.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "command": "python benchmarks/studies/finetune_fit.py " + " ".join(argv if argv is not None else sys.argv[1:]),
         "date": time.strftime("%Y-%m-%d"),
         "commit": commit_hash(),
         "spec": vars(args) | {"out": None},

@@ -1,32 +1,27 @@
 """Run the benchmark matrix (task x algorithm x labeler x label budget x seed) and write one CSV row per evaluation.
 
-    python benchmarks/run.py --mode quick --out benchmarks/results/quick.csv
-    python benchmarks/run.py --mode full --tasks highway-fast --jobs 2
-    python benchmarks/run.py --mode full --ray-address auto      # on a Ray cluster (pip install ray)
-    python benchmarks/run.py --mode full --tasks pong --commands # the python -m sb3_icopro.train command of each run
+    python -m sb3_icopro.benchmark --mode quick --out benchmarks/results/quick.csv
+    python -m sb3_icopro.benchmark --mode full --tasks highway-fast --jobs 2
+    python -m sb3_icopro.benchmark --mode full --ray-address auto      # on a Ray cluster (pip install ray)
+    python -m sb3_icopro.benchmark --mode full --tasks pong --commands # the python -m sb3_icopro.train command of each run
 
 Finished runs found in the CSV are skipped, so an interrupted benchmark resumes where it stopped; rows of a run that
-did not finish are dropped and the run is made again. The settings of each task are its entries in zoo_configs/
-(benchmarks/tasks.py).
+did not finish are dropped and the run is made again. Each trained run's SB3 CSV log goes to
+``<out's folder>/logs/<out's stem>/<task>_<algo>_<labeler>_<budget>_<seed>/``. The settings of each task are its
+entries in zoo_configs/ (:mod:`sb3_icopro.benchmark.tasks`).
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
-import itertools
-import json
 import os
 import pathlib
 import resource
-import shlex
 import shutil
-import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass
 from multiprocessing import get_context
 from typing import Any, cast
 
@@ -34,12 +29,11 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_icopro.labelers import OracleLabeler
-
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-
-from tasks import (
-    ALGORITHM_NAMES,
+from sb3_icopro.benchmark.commands import print_commands
+from sb3_icopro.benchmark.paths import RESULTS, log_folder
+from sb3_icopro.benchmark.reports import commit_hash
+from sb3_icopro.benchmark.spec import RunSpec, matrix
+from sb3_icopro.benchmark.tasks import (
     ALGOS,
     LABELER_AS_POLICY,
     LABELERS,
@@ -47,11 +41,12 @@ from tasks import (
     TASKS,
     action_noise,
     algo_kwargs,
-    labeler_runs_on,
-    labeler_spec,
     make_labeler,
     policy_of,
 )
+from sb3_icopro.benchmark.variants import ALGORITHM_NAMES, ALGORITHMS
+from sb3_icopro.callbacks import evaluate_actor
+from sb3_icopro.labelers import OracleLabeler
 
 FIELDS = [
     "task",
@@ -70,59 +65,6 @@ FIELDS = [
     "commit",
 ]
 KEY_FIELDS = ("task", "algo", "labeler", "budget", "seed")
-
-
-@dataclass(frozen=True)
-class RunSpec:
-    """One cell of the matrix, for one seed."""
-
-    task: str
-    algo: str
-    labeler: str
-    budget: int | None
-    seed: int
-    mode: str
-    log_root: str | None = None
-
-    @property
-    def key(self) -> tuple[str, ...]:
-        return (self.task, self.algo, self.labeler, str(self.budget), str(self.seed))
-
-    @property
-    def log_folder(self) -> pathlib.Path | None:
-        """Where the run's SB3 logs (``progress.csv``, with the ``diagnostics/`` keys) go, if anywhere."""
-        if self.log_root is None:
-            return None
-        return pathlib.Path(self.log_root) / "_".join(self.key)
-
-
-# What a run's results depend on: "-dirty" is added to the commit when any of these differs from it.
-CODE_PATHS = ("sb3_icopro", "benchmarks/*.py", "zoo_configs", "setup.cfg", "pyproject.toml")
-
-
-def commit_hash() -> str:
-    """The short commit of HEAD, with ``-dirty`` when the code the results depend on has uncommitted changes."""
-    try:
-        repo = pathlib.Path(__file__).resolve().parent.parent
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True, cwd=repo)
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no", "--", *CODE_PATHS],
-            capture_output=True,
-            text=True,
-            cwd=repo,
-        )
-        return out.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
-def write_report(report: dict[str, Any], out: pathlib.Path | None) -> None:
-    """Print ``report`` as JSON, and write it to ``out`` when given (the benchmarks' JSON results)."""
-    text = json.dumps(report, indent=2)
-    print(text)
-    if out is not None:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(text + "\n")
 
 
 class EpsilonExpert:
@@ -179,90 +121,16 @@ def labeler_policy(spec: RunSpec, action_space: gym.spaces.Space) -> EpsilonExpe
     return EpsilonExpert(expert, int(action_space.n), epsilon, spec.seed)  # type: ignore[attr-defined]
 
 
-def evaluate(
-    act: Any, venv: Any, n_episodes: int, episode_ends: list[dict[str, Any]] | None = None
-) -> tuple[float, float, float]:
-    """Mean and std of the true return, and mean proxy return, of ``act(obs, info)`` over ``n_episodes``.
-
-    ``venv`` holds one env; ``obs`` is its batched observation and ``info`` the info of the step that led to it
-    (the reset's info at an episode start).
-
-    :param episode_ends: if given, each episode's ``{"length": steps, "info": its last step's info}`` is appended
-    """
-    from sb3_icopro.envs import TRUE_REWARD_KEY
-
-    true_returns: list[float] = []
-    proxy_returns: list[float] = []
-    obs = venv.reset()
-    reset_infos = venv.unwrapped.reset_infos  # VecFrameStack does not pass them on
-    info = reset_infos[0]
-    true_return = proxy_return = 0.0
-    length = 0
-    while len(true_returns) < n_episodes:
-        obs, rewards, dones, infos = venv.step(np.array([act(obs, info)]))
-        true_return += float(infos[0][TRUE_REWARD_KEY])
-        proxy_return += float(rewards[0])
-        length += 1
-        info = reset_infos[0] if dones[0] else infos[0]
-        if dones[0]:
-            true_returns.append(true_return)
-            proxy_returns.append(proxy_return)
-            if episode_ends is not None:
-                episode_ends.append({"length": length, "info": infos[0]})
-            true_return = proxy_return = 0.0
-            length = 0
-    return float(np.mean(true_returns)), float(np.std(true_returns)), float(np.mean(proxy_returns))
-
-
 def model_arguments(spec: RunSpec, action_space: gym.spaces.Space) -> tuple[type, Any, dict[str, Any]]:
     """The class, policy and constructor arguments (the env aside) of a trained run on a task whose actions are
     ``action_space``: its zoo entry's (with rl-zoo3's action noise), the algorithm's overrides, the run's labeler,
     label budget and seed."""
-    task, algo = TASKS[spec.task], ALGOS[spec.algo]
+    task, algo = TASKS[spec.task], ALGORITHMS[spec.algo]
     kwargs = {**algo_kwargs(task, algo), **action_noise(task, algo, action_space)}
     if algo.uses_labels:
         labeler = make_labeler(task, algo, spec.labeler, action_space, seed=spec.seed)
         kwargs.update(labeler=labeler, max_labels=spec.budget)
     return algo.cls, policy_of(task, algo), {**kwargs, "seed": spec.seed}
-
-
-def python_literal(value: Any) -> str:
-    """``value`` as a Python expression with double-quoted strings (rl-zoo3 evaluates ``-params`` values), so that a
-    shell quotes the whole of it in single quotes."""
-    if isinstance(value, dict):
-        return "{" + ", ".join(f"{json.dumps(key)}: {python_literal(item)}" for key, item in value.items()) + "}"
-    if isinstance(value, list | tuple):
-        return "[" + ", ".join(python_literal(item) for item in value) + "]"
-    if isinstance(value, str):
-        return json.dumps(value)
-    return repr(value)
-
-
-def train_command(spec: RunSpec, action_space: gym.spaces.Space) -> list[str] | None:
-    """The ``python -m sb3_icopro.train`` command line that trains the run's model (``None`` for the labeler's own
-    policy, which is not trained): the task's zoo entry, with ``-params`` for what the run changes in it.
-
-    It builds the run's model, env and labeler, and trains the same network, bit for bit, with one torch thread as
-    here (``tests/test_benchmarks.py``). Only the evaluations differ: rl-zoo3's run on its own evaluation env, at the
-    env step that ends an iteration's collection, before that iteration's training; this harness's after it.
-    """
-    if spec.algo == LABELER_AS_POLICY:
-        return None
-    task, algo = TASKS[spec.task], ALGOS[spec.algo]
-    entry = task.entry(algo.config)
-    command = ["python", "-m", "sb3_icopro.train", "--algo", algo.config, "--env", task.env_id]
-    command += ["-conf", f"zoo_configs/{algo.config}.yml", "--seed", str(spec.seed), "--num-threads", "1"]
-    if task.timesteps[spec.mode] != task.timesteps["full"]:
-        command += ["-n", str(task.timesteps[spec.mode])]
-    command += ["--eval-freq", str(task.eval_every[spec.mode]), "--eval-episodes", str(task.eval_episodes[spec.mode])]
-    params = dict(algo.kwargs)
-    if algo.uses_labels and spec.budget != entry.get("max_labels"):
-        params["max_labels"] = spec.budget
-    if algo.uses_labels and spec.labeler != "expert":
-        params["labeler"] = labeler_spec(task, algo, spec.labeler, action_space, spec.seed)
-    if params:
-        command += ["-params", *(f"{key}:{python_literal(value)}" for key, value in params.items())]
-    return command
 
 
 def run_one(spec: RunSpec) -> list[dict[str, Any]]:
@@ -280,7 +148,7 @@ def run_one(spec: RunSpec) -> list[dict[str, Any]]:
     start = time.time()
 
     def row(env_steps: int, labels: int, corrections: int, act: Any) -> None:
-        true_return, true_std, proxy_return = evaluate(act, eval_env, n_episodes)
+        evaluation = evaluate_actor(act, eval_env, n_episodes)
         peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
         rows.append(
             dict(
@@ -292,9 +160,9 @@ def run_one(spec: RunSpec) -> list[dict[str, Any]]:
                 env_steps=env_steps,
                 labels_used=labels,
                 corrections=corrections,
-                true_return=round(true_return, 3),
-                true_return_std=round(true_std, 3),
-                proxy_return=round(proxy_return, 3),
+                true_return=round(evaluation.mean_true_reward, 3),
+                true_return_std=round(evaluation.std_true_reward, 3),
+                proxy_return=round(evaluation.mean_proxy_reward, 3),
                 wall_seconds=round(time.time() - start, 1),
                 peak_memory_mb=round(peak_kb / 1024, 1),
                 commit=commit,
@@ -347,31 +215,6 @@ class EvaluateBetweenRollouts(BaseCallback):
 
     def _on_step(self) -> bool:
         return True
-
-
-def matrix(
-    mode: str,
-    tasks: list[str],
-    algos: list[str],
-    labelers: list[str],
-    budgets: list[int | None],
-    seeds: list[int],
-    log_root: str | None = None,
-) -> list[RunSpec]:
-    """Every run of the matrix; DQN (no labels) once per task and seed, the labeler's own policy once per labeler;
-    an algorithm only on the tasks it runs on (:meth:`tasks.Algo.runs_on`)."""
-    specs = []
-    for task, algo, labeler, budget, seed in itertools.product(tasks, algos, labelers, budgets, seeds):
-        if algo != LABELER_AS_POLICY and not ALGOS[algo].runs_on(task):
-            continue
-        if algo != LABELER_AS_POLICY and not ALGOS[algo].uses_labels and (labeler != labelers[0] or budget != budgets[0]):
-            continue
-        if algo == LABELER_AS_POLICY and budget != budgets[0]:
-            continue
-        if not labeler_runs_on(labeler, task):
-            continue
-        specs.append(RunSpec(task, algo, labeler, budget, seed, mode, log_root))
-    return specs
 
 
 def read_rows(path: pathlib.Path) -> list[dict[str, str]]:
@@ -429,21 +272,6 @@ def execute(specs: list[RunSpec], jobs: int, ray_address: str | None) -> Iterato
             yield future.result()
 
 
-def print_commands(specs: list[RunSpec]) -> None:
-    """Print each run's :func:`train_command`, shell-quoted."""
-    action_spaces: dict[str, gym.spaces.Space] = {}
-    for spec in specs:
-        if spec.task not in action_spaces:
-            env = TASKS[spec.task].make_env(0, False)
-            action_spaces[spec.task] = env.action_space
-            env.close()
-        command = train_command(spec, action_spaces[spec.task])
-        if command is None:
-            print(f"# {'/'.join(spec.key)}: not trained (the labeler's own policy)")
-        else:
-            print(f"# {'/'.join(spec.key)}\n{shlex.join(command)}")
-
-
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--mode", choices=MODES, default="quick")
@@ -457,7 +285,7 @@ def main(argv: list[str] | None = None) -> None:
         "--logs",
         type=pathlib.Path,
         default=None,
-        help="folder for each run's SB3 CSV logs (default: <out without .csv>_logs/); diagnostics are read from them",
+        help="folder for each run's SB3 CSV logs (default: <out's folder>/logs/<out's stem>/); diagnostics are read from them",
     )
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="parallel runs on this machine")
     parser.add_argument("--ray-address", default=None, help="run on a Ray cluster: ray.init(address=...)")
@@ -478,9 +306,9 @@ def main(argv: list[str] | None = None) -> None:
     labelers = args.labelers or defaults[1]
     budgets: list[int | None] = list(args.budgets or defaults[2])
     seeds = args.seeds if args.seeds is not None else defaults[3]
-    out = args.out or pathlib.Path(__file__).parent / "results" / f"{args.mode}.csv"
+    out = args.out or RESULTS / f"{args.mode}.csv"
 
-    logs = args.logs or out.with_name(f"{out.stem}_logs")
+    logs = args.logs or log_folder(out)
     specs = matrix(args.mode, tasks, args.algos, labelers, budgets, seeds, str(logs))
     if args.commands:
         print_commands(specs)

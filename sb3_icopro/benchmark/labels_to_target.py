@@ -1,6 +1,6 @@
 """Labels to target: how many labels each run used before its greedy policy first reached 90% of the labeler's score.
 
-    python benchmarks/labels_to_target.py benchmarks/results/selection.csv --table --out docs/images
+    python -m sb3_icopro.benchmark.labels_to_target benchmarks/results/selection.csv --table --out docs/images
 
 For each run (task, algorithm, labeler, budget, seed) of the benchmark CSVs, the rows are its evaluations in env-step
 order; the run reaches the target at its first evaluation whose true return is at least ``--fraction`` (0.9) of the
@@ -32,16 +32,19 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import pandas as pd
-from plot import PROXY_ONLY, confidence, curves
+
+from sb3_icopro.benchmark.paths import RESULTS
+from sb3_icopro.benchmark.plot import PROXY_ONLY, confidence, curves
 
 RUN_KEY = ["task", "algo", "labeler", "budget", "seed"]
 GROUP_KEY = ["task", "labeler", "budget"]
 LABELER_ALGO = "labeler"
 NOT_TRAINED_ON_LABELS = (LABELER_ALGO, *PROXY_ONLY)
-EXPERT_SCORES = pathlib.Path(__file__).parent / "results" / "expert_scores.json"
+EXPERT_SCORES = RESULTS / "expert_scores.json"
 #: Benchmark tasks scored under another task's name in expert_scores.json (the same env and true reward).
 EXPERT_SCORE_TASKS = {"highway-fast-20k": "highway-fast"}
-#: The goal of issue 14: at least this share of labels saved against uniform selection, on at least GOAL_TASKS tasks.
+#: The goal a query selector is judged on: at least this share of labels saved against uniform selection, on at
+#: least GOAL_TASKS tasks.
 GOAL_SAVING = 0.30
 GOAL_TASKS = 2
 

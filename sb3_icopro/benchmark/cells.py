@@ -1,15 +1,16 @@
 """What every cell of the benchmark matrix builds, as canonical JSON, to check that a refactor changes none of them.
 
-    python benchmarks/cells.py --out tests/data/benchmark_cells.json     # write the snapshot
-    python benchmarks/cells.py --check tests/data/benchmark_cells.json   # compare with it (what the test does)
+    python -m sb3_icopro.benchmark.cells --out tests/data/benchmark_cells.json     # write the snapshot
+    python -m sb3_icopro.benchmark.cells --check tests/data/benchmark_cells.json   # compare with it (what the test does)
 
-A cell is one task x algorithm x labeler of ``run.py``'s matrix, built as ``run.py`` builds a run (seed 0, a label
+A cell is one task x algorithm x labeler of the runner's matrix (:mod:`sb3_icopro.benchmark.run`), built as the
+runner builds a run (seed 0, a label
 budget of :data:`BUDGET`), without training it. For each: the model class, its policy, every constructor argument
 with the defaults filled in (classes and functions by their qualified names), and the labeler with its nested
 settings; for the labeler's own policy, the expert and its epsilon. Per task: the training and the evaluation env
 (VecEnv wrappers, the gym wrapper chain and its settings, the spaces, and a fingerprint of a seeded rollout), and
-the env steps, evaluation interval and evaluation episodes of each mode. Per mode: the runs ``run.py --mode <mode>``
-makes by default.
+the env steps, evaluation interval and evaluation episodes of each mode. Per mode: the runs ``--mode <mode>`` makes by
+default. Classes of the benchmark package itself are named by their module within it (``run.EpsilonExpert``).
 """
 
 from __future__ import annotations
@@ -30,11 +31,10 @@ import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-
-import run
-from tasks import ALGOS, LABELER_AS_POLICY, LABELERS, MODES, TASKS, labeler_runs_on
-
+from sb3_icopro.benchmark import run
+from sb3_icopro.benchmark.spec import RunSpec
+from sb3_icopro.benchmark.tasks import LABELER_AS_POLICY, LABELERS, MODES, TASKS, labeler_runs_on
+from sb3_icopro.benchmark.variants import ALGORITHMS
 from sb3_icopro.envs import TRUE_REWARD_KEY
 
 SEED = 0
@@ -45,8 +45,13 @@ ROLLOUT_STEPS = 40
 VOLATILE = {"t_start"}
 
 
+PACKAGE = "sb3_icopro.benchmark."
+
+
 def qualified_name(obj: Any) -> str:
-    return f"{obj.__module__}.{obj.__qualname__}"
+    """``module.qualname``, the module of the benchmark package's own classes named within it."""
+    module = obj.__module__
+    return f"{module.removeprefix(PACKAGE)}.{obj.__qualname__}"
 
 
 def describe(value: Any, depth: int = 0) -> Any:
@@ -183,7 +188,7 @@ def describe_env(venv: VecEnv, steps: int = ROLLOUT_STEPS) -> dict[str, Any]:
 
 def build_cell(task_name: str, algo_name: str, labeler: str, action_space: gym.spaces.Space) -> dict[str, Any]:
     """What ``run.run_one`` builds for one run of the cell (seed :data:`SEED`, budget :data:`BUDGET`)."""
-    spec = run.RunSpec(task_name, algo_name, labeler, BUDGET, SEED, "full")
+    spec = RunSpec(task_name, algo_name, labeler, BUDGET, SEED, "full")
     if algo_name == LABELER_AS_POLICY:
         policy = run.labeler_policy(spec, action_space)
         return {"class": qualified_name(type(policy)), "policy": describe(policy)}
@@ -192,13 +197,13 @@ def build_cell(task_name: str, algo_name: str, labeler: str, action_space: gym.s
 
 
 def mode_runs() -> dict[str, list[str]]:
-    """The runs ``run.py --mode <mode>`` makes with no other flag, as ``task/algo/labeler/budget/seed``."""
+    """The runs ``--mode <mode>`` makes with no other flag, as ``task/algo/labeler/budget/seed``."""
     runs: dict[str, list[str]] = {}
     prepare_csv = run.prepare_csv
     try:
         for mode in MODES:
 
-            def capture(path: pathlib.Path, specs: list[run.RunSpec], _mode: str = mode) -> list[run.RunSpec]:
+            def capture(path: pathlib.Path, specs: list[RunSpec], _mode: str = mode) -> list[RunSpec]:
                 runs[_mode] = ["/".join(spec.key) for spec in specs]
                 return []  # nothing to run
 
@@ -224,7 +229,7 @@ def snapshot() -> dict[str, Any]:
         action_space = eval_env.action_space
         train_env.close()
         eval_env.close()
-        for algo_name in (*(name for name, algo in ALGOS.items() if algo.runs_on(task_name)), LABELER_AS_POLICY):
+        for algo_name in (*(name for name, algo in ALGORITHMS.items() if algo.runs_on(task_name)), LABELER_AS_POLICY):
             for labeler in filter(functools.partial(labeler_runs_on, task=task_name), LABELERS):
                 cells[f"{task_name}/{algo_name}/{labeler}"] = build_cell(task_name, algo_name, labeler, action_space)
     return {"seed": SEED, "budget": BUDGET, "tasks": tasks, "cells": cells, "mode_runs": mode_runs()}
