@@ -496,7 +496,7 @@ def test_the_train_command_trains_the_benchmarks_network(tmp_path, capsys):
     run("-m", "sb3_icopro.train", *command[3:], "-f", str(tmp_path / "logs"))
     (cli_model,) = (tmp_path / "logs" / "icopro").glob("*/sb3_icopro-BenchmarkCartPoleZero-v1.zip")
 
-    # The benchmark's run, as run.py builds it, in a process of its own (one torch thread, as run.py sets).
+    # The benchmark's run, as its runner builds it, in a process of its own (one torch thread, as the runner sets).
     bench_model = tmp_path / "bench.zip"
     script = (
         "import sys, torch; torch.set_num_threads(1); import gymnasium as gym; from sb3_icopro.benchmark import run; "

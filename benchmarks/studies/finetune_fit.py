@@ -1,7 +1,7 @@
 """How well ICoProSAC's finetune phase fits its labels, per iteration, with each ``label_loss_space``.
 
-    python benchmarks/finetune_fit.py                                   # Pendulum, labels only, seed 0: ~3 min
-    python benchmarks/finetune_fit.py --algo icopro-sac --seed 1 --steps 5000
+    python benchmarks/studies/finetune_fit.py                                   # Pendulum, labels only, seed 0: ~3 min
+    python benchmarks/studies/finetune_fit.py --algo icopro-sac --seed 1 --steps 5000
 
 Trains a benchmark cell (:mod:`sb3_icopro.benchmark.tasks`: the task's zoo entry and labeler) for a few iterations once per
 label loss and writes, per iteration, the finetune accuracy (the share of labels within ``label_tolerance`` after

@@ -1,8 +1,8 @@
 """What an agent that pursues the proxy reward alone learns on the continuous tasks: SAC trained on the proxy,
 judged on the true return, beside SAC trained on the true reward with the same budget.
 
-    python benchmarks/proxy_greedy.py                          # Pendulum, 10k steps, seed 0: about 4 minutes
-    python benchmarks/proxy_greedy.py --tasks highway-continuous --steps 5000
+    python benchmarks/studies/proxy_greedy.py                          # Pendulum, 10k steps, seed 0: about 4 minutes
+    python benchmarks/studies/proxy_greedy.py --tasks highway-continuous --steps 5000
 
 SB3's SAC with its defaults, ``torch.set_num_threads(1)``; evaluation is deterministic, episode ``i`` of the
 evaluation with seed ``1000 + i``. Writes ``benchmarks/studies/results/proxy_greedy.json``.

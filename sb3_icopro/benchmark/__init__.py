@@ -1,4 +1,4 @@
-"""The benchmark: the matrix task x algorithm x labeler x label budget x seed, its plots and its tables.
+"""The benchmark: the matrix task x algorithm x labeler x label budget x seed, its plots and its tables::
 
     python -m sb3_icopro.benchmark --mode smoke                  # the matrix runner (sb3_icopro.benchmark.run)
     python -m sb3_icopro.benchmark.plot RESULTS.csv --table      # figures and markdown tables

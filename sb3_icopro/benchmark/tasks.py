@@ -243,6 +243,7 @@ class Algo:
         return TASKS[task].continuous == self.continuous and (not self.only_tasks or task in self.only_tasks)
 
 
+# The headline algorithms: ICoPro, its ablations and its baselines (the one-change variants are in variants.py).
 ALGOS: dict[str, Algo] = {
     "icopro": Algo(ICoPro, "icopro"),
     "icopro-no-finetune": Algo(ICoPro, "icopro", {"use_finetune": False}),
@@ -262,8 +263,6 @@ ALGOS: dict[str, Algo] = {
     "pvp-td3": Algo(PVPTD3, "pvp_td3", continuous=True),
     "sac": Algo(SAC, "sac", uses_labels=False, continuous=True),
 }
-"""The headline algorithms: ICoPro, its ablations and its baselines. The one-change variants are in
-:mod:`sb3_icopro.benchmark.variants`."""
 # Not trained: the labeler's own policy, evaluated like the others.
 LABELER_AS_POLICY = "labeler"
 

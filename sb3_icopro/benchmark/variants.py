@@ -21,6 +21,7 @@ EGO_ATTENTION_POLICY_KWARGS = {
     "features_extractor_class": {"class": "sb3_icopro.common.torch_layers.EgoAttentionExtractor", "call": False}
 }
 
+# Variants of ICoPro (and, with the attention network, of labels-only and DQN) on the discrete tasks.
 DISCRETE_VARIANTS: dict[str, Algo] = {
     "icopro-start-cut": Algo(ICoPro, "icopro", {"segment_alignment": "start"}),
     "icopro-ft-lr-1e-4": Algo(ICoPro, "icopro", {"finetune_learning_rate": 1e-4}),
@@ -48,8 +49,8 @@ DISCRETE_VARIANTS: dict[str, Algo] = {
         for name in SELECTION_VARIANTS
     },
 }
-"""Variants of ICoPro (and, with the attention network, of labels-only and DQN) on the discrete tasks."""
 
+# Variants of ICoProSAC on the continuous tasks.
 CONTINUOUS_VARIANTS: dict[str, Algo] = {
     # One gradient step per env step in the propagation phase (SAC's own rate) instead of one pass over the recent
     # transitions (ICoPro's reference).
@@ -70,14 +71,13 @@ CONTINUOUS_VARIANTS: dict[str, Algo] = {
         for name in SELECTION_VARIANTS
     },
 }
-"""Variants of ICoProSAC on the continuous tasks."""
 
 # Where each group of variants stands among the headline algorithms: the order of the matrix's runs (and so of the
 # rows of a results CSV, and of the runs in the cells snapshot) is the order of ALGORITHMS.
 _AFTER = {"labels-only": DISCRETE_VARIANTS, "labels-only-sac": CONTINUOUS_VARIANTS}
 
+# Every algorithm the runner trains, by name: the headline ones and, after each family's, its variants.
 ALGORITHMS: dict[str, Algo] = {}
-"""Every algorithm the runner trains, by name: the headline ones and, after each family's, its variants."""
 for _name, _algo in ALGOS.items():
     ALGORITHMS[_name] = _algo
     ALGORITHMS.update(_AFTER.get(_name, {}))
