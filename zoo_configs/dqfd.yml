@@ -144,9 +144,9 @@ HeroNoFrameskip-v4:
   <<: *atari
 
 # ---------------------------------------------------------------------------------------------------------------------
-# The benchmark's tasks (benchmarks/tasks.py, docs/results.md), sized for a 2-core CPU: the entries of the same ids in
+# The benchmark's tasks (sb3_icopro.benchmark.tasks, docs/results.md), sized for a 2-core CPU: the entries of the same ids in
 # icopro.yml, the finetune phase's settings included: DQfD has no finetune phase and ignores them, but the benchmark
-# has always passed them. benchmarks/run.py reads them from here; see icopro.yml.
+# has always passed them. python -m sb3_icopro.benchmark reads them from here; see icopro.yml.
 #   python -m sb3_icopro.train --algo dqfd --env sb3_icopro/BenchmarkCartPoleZero-v1 -conf zoo_configs/dqfd.yml \
 #       --seed 0 --num-threads 1
 

@@ -62,10 +62,10 @@ atari: &atari
   exploration_final_eps: 0.01
 
 # ---------------------------------------------------------------------------------------------------------------------
-# The benchmark's tasks (benchmarks/tasks.py, docs/results.md), sized for a 2-core CPU: the ids, networks, buffers,
+# The benchmark's tasks (sb3_icopro.benchmark.tasks, docs/results.md), sized for a 2-core CPU: the ids, networks, buffers,
 # n-step returns and env steps of icopro.yml's entries of the same ids. As there, DQN updates every 4 steps with the
 # target network copied once per ICoPro iteration; its epsilon goes from 1 to 0.05 over the first 20% of the run.
-# benchmarks/run.py reads them from here; see icopro.yml.
+# python -m sb3_icopro.benchmark reads them from here; see icopro.yml.
 #   python -m sb3_icopro.train --algo dqn --env sb3_icopro/BenchmarkCartPoleZero-v1 -conf zoo_configs/dqn.yml \
 #       --seed 0 --num-threads 1
 

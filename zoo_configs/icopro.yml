@@ -176,13 +176,13 @@ HeroNoFrameskip-v4:
   <<: *atari
 
 # ---------------------------------------------------------------------------------------------------------------------
-# The benchmark's tasks (benchmarks/tasks.py, docs/results.md), sized for a 2-core CPU. Not paper settings. Each has an
+# The benchmark's tasks (sb3_icopro.benchmark.tasks, docs/results.md), sized for a 2-core CPU. Not paper settings. Each has an
 # id of its own (sb3_icopro/Benchmark<Task>-v<N>, registered by sb3_icopro.envs: the same env as the id it is named
-# after), so that its settings can differ from the entries above. benchmarks/run.py reads them from here, and
+# after), so that its settings can differ from the entries above. python -m sb3_icopro.benchmark reads them from here, and
 #   python -m sb3_icopro.train --algo icopro --env sb3_icopro/BenchmarkCartPoleZero-v1 -conf zoo_configs/icopro.yml \
 #       --seed 0 --num-threads 1
 # trains the network of the benchmark's cell (task cartpole-zero, icopro, expert labeler, seed 0);
-# `benchmarks/run.py --commands` prints the command of every cell. n_timesteps and max_labels are those of the tables
+# `python -m sb3_icopro.benchmark --commands` prints the command of every cell. n_timesteps and max_labels are those of the tables
 # in docs/results.md; the benchmark's variants (ablations, other labelers) are -params on top of these entries.
 # pvp.yml, rlif.yml, dqfd.yml and dqn.yml hold the same tasks for the baselines. Values left at ICoPro's defaults by
 # the benchmark are written out where the entries above write them.

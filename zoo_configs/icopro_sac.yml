@@ -20,9 +20,9 @@ Pendulum-v1:
   labeled_buffer_size: 2000
 
 # ------------------------------------------------------------------------------------------ the benchmark's tasks
-# benchmarks/tasks.py reads the continuous tasks' settings from these entries (the env, labeler and full-mode steps
+# sb3_icopro.benchmark.tasks reads the continuous tasks' settings from these entries (the env, labeler and full-mode steps
 # from this file; pvp_td3.yml and sac.yml hold the same tasks for the baselines). Each trains the network of a cell
-# of the benchmark; `benchmarks/run.py --commands` prints the command of every cell. The labelers' tolerance is left
+# of the benchmark; `python -m sb3_icopro.benchmark --commands` prints the command of every cell. The labelers' tolerance is left
 # to the expert's own (PendulumExpert 0.25 N m; HighwayContinuousExpert 0.3 throttle, 0.1 steering).
 
 # pendulum-spin: Pendulum-v1 whose proxy pays for angular speed (as sb3_icopro/PendulumSpinProxy-v1: its optimum spins

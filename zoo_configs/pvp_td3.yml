@@ -21,7 +21,7 @@ Pendulum-v1:
   labeled_buffer_size: 2000
 
 # ------------------------------------------------------------------------------------------ the benchmark's tasks
-# The continuous tasks of benchmarks/tasks.py (their settings: icopro_sac.yml's entries), with the same iterations,
+# The continuous tasks of sb3_icopro.benchmark.tasks (their settings: icopro_sac.yml's entries), with the same iterations,
 # buffers, labeler and label budget; TD3's Gaussian action noise as above.
 sb3_icopro/BenchmarkPendulumSpin-v1:
   n_timesteps: 10000

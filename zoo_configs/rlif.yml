@@ -144,8 +144,8 @@ HeroNoFrameskip-v4:
   <<: *atari
 
 # ---------------------------------------------------------------------------------------------------------------------
-# The benchmark's tasks (benchmarks/tasks.py, docs/results.md), sized for a 2-core CPU: the entries of the same ids in
-# icopro.yml, without the finetune phase's settings (RLIF has none), and with 1-step TD. benchmarks/run.py reads them
+# The benchmark's tasks (sb3_icopro.benchmark.tasks, docs/results.md), sized for a 2-core CPU: the entries of the same ids in
+# icopro.yml, without the finetune phase's settings (RLIF has none), and with 1-step TD. python -m sb3_icopro.benchmark reads them
 # from here; see icopro.yml.
 #   python -m sb3_icopro.train --algo rlif --env sb3_icopro/BenchmarkCartPoleZero-v1 -conf zoo_configs/rlif.yml \
 #       --seed 0 --num-threads 1

@@ -2,7 +2,7 @@
 # dqn.yml is for the discrete ones, in rl-zoo3's format:
 #   python -m sb3_icopro.train --algo sac --env <id> -conf zoo_configs/sac.yml
 # The tasks and their env settings are icopro_sac.yml's; the network, batch and replay buffer are ICoProSAC's there,
-# SAC updating once per env step after its default 100 random steps (benchmarks/proxy_greedy.py's SAC, -1583.4 on
+# SAC updating once per env step after its default 100 random steps (benchmarks/studies/proxy_greedy.py's SAC, -1583.4 on
 # the Pendulum spin proxy after 10k steps).
 
 sb3_icopro/BenchmarkPendulumSpin-v1:

@@ -18,7 +18,7 @@ ENV_IDS: dict[str, tuple[str, dict[str, Any]]] = {
     # Continuous actions (Box): for ICoProSAC.
     "sb3_icopro/PendulumSpinProxy-v1": ("sb3_icopro.envs.pendulum:make_pendulum_spin_proxy", {}),
     "sb3_icopro/HighwayContinuousProxy-v0": ("sb3_icopro.envs.highway:make_highway_continuous_env", {}),
-    # The benchmark's tasks (benchmarks/tasks.py): the same envs under ids of their own, so that zoo_configs/ holds
+    # The benchmark's tasks (sb3_icopro.benchmark.tasks): the same envs under ids of their own, so that zoo_configs/ holds
     # their CPU-sized settings beside the paper-scale entries of the ids above.
     "sb3_icopro/BenchmarkCartPoleZero-v1": ("sb3_icopro.envs.cartpole:make_cartpole_zero_proxy", {}),
     "sb3_icopro/BenchmarkHighwayFast-v0": ("sb3_icopro.envs.highway:make_highway_env", {"fast": True}),

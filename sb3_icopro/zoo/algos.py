@@ -46,7 +46,7 @@ def register_algos(algos: Mapping[str, type[BaseAlgorithm]] | None = None) -> No
     """
     algos = ALGOS if algos is None else algos
     # rl-zoo3 and optuna are imported here, not with this module: importing rl-zoo3 replaces gymnasium's TimeLimit
-    # by its own, which code that only builds envs and models (e.g. benchmarks/tasks.py) must not get.
+    # by its own, which code that only builds envs and models (e.g. sb3_icopro.benchmark.tasks) must not get.
     importlib.import_module("rl_zoo3.exp_manager")
     from sb3_icopro.zoo.optimize import register_samplers
 
