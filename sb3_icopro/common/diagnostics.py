@@ -11,12 +11,12 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import torch as th
 from stable_baselines3.common.vec_env import VecNormalize
 
+from sb3_icopro.common.batching import StateFunction, q_values_in_batches
 from sb3_icopro.common.labeled_buffer import LabeledBuffer
 
-QFunction = Callable[[th.Tensor | dict[str, th.Tensor]], th.Tensor]
+QFunction = StateFunction
 
 
 @dataclass(frozen=True)
@@ -53,24 +53,6 @@ class LabelFit:
 
 def _mean(values: np.ndarray) -> float:
     return float(values.mean()) if len(values) else float("nan")
-
-
-def q_values_in_batches(
-    q_function: QFunction, observations: th.Tensor | dict[str, th.Tensor], batch_size: int = 512
-) -> np.ndarray:
-    """``q_function`` on ``observations`` in batches without gradients, as an (N, n_actions) array."""
-    first = next(iter(observations.values())) if isinstance(observations, dict) else observations
-    parts = []
-    with th.no_grad():
-        for start in range(0, len(first), batch_size):
-            if isinstance(observations, dict):
-                batch: th.Tensor | dict[str, th.Tensor] = {
-                    key: value[start : start + batch_size] for key, value in observations.items()
-                }
-            else:
-                batch = observations[start : start + batch_size]
-            parts.append(q_function(batch).cpu().numpy())
-    return np.concatenate(parts) if parts else np.zeros((0, 0), dtype=np.float32)
 
 
 def label_fit(

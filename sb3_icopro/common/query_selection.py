@@ -6,27 +6,21 @@ instead scores every candidate from the model and the replay data, and the top-s
 at random). A :class:`MixtureSelector` draws a share of the queries uniformly from the rest, so that selection never
 starves parts of the state space.
 
-Built-in selectors score each state of a segment and average over its steps (``reduce="max"`` takes its highest):
+A selector reads the model only through :class:`SelectionModel`, the quantities it needs; each family of corrective
+algorithms computes them in its own formula (:class:`~sb3_icopro.common.corrective.dqn.CorrectiveDQN` from its
+Q-networks, :class:`~sb3_icopro.common.corrective.actor_critic.CorrectiveActorCritic` from its actor and critics), so a
+new family needs no change here. Built-in selectors score each state of a segment and average over its steps
+(``reduce="max"`` takes its highest):
 
-- :class:`UncertaintySelector` (``"uncertainty"``): minus the gap between the greedy action's Q-value and the
-  runner-up's, so the smallest gap scores highest;
-- :class:`DisagreementSelector` (``"disagreement"``): 1 where the online and target networks' greedy actions differ;
-- :class:`TDErrorSelector` (``"td_error"``): the 1-step TD error on the proxy reward, ``|r + gamma (1 - done)
-  max_a Q_target(s', a) - Q(s, a)|``, from the replay buffer's rewards, next observations and dones;
-- :class:`NoveltySelector` (``"novelty"``): the distance, in the Q-network's feature space (the output of its features
-  extractor and hidden layers, before the last linear layer), to the nearest labeled state; 0 everywhere while no
-  state is labeled, so the first queries are drawn uniformly.
-
-With continuous actions (``ICoProSAC``, ``PVPTD3``: an actor and twin critics, no Q-network to argmax) the same
-names score the actor-critic's analogues (:func:`is_actor_critic` tells them apart):
-
-- ``"uncertainty"``: the spread of the critics' values of the actor's deterministic action, ``max_i Q_i - min_i Q_i``;
-- ``"disagreement"``: the distance (:func:`~sb3_icopro.common.losses.action_distance`, a share of the action range)
-  between the actor's deterministic action and its reference's (``reference_actions``: ICoProSAC's pseudo-label
-  actor, TD3's target actor);
-- ``"td_error"``: ``|r + gamma (1 - done) min_i Q_target_i(s', mu(s')) - min_i Q_i(s, a)|``, with the actor's
-  deterministic next action and no entropy bonus;
-- ``"novelty"``: the distance in the actor's feature space (its features extractor and hidden layers).
+- :class:`UncertaintySelector` (``"uncertainty"``): :meth:`SelectionModel.value_spread`, highest where the model is
+  least sure of its action;
+- :class:`DisagreementSelector` (``"disagreement"``): :meth:`SelectionModel.reference_disagreement`, how far the
+  model's action is from its reference network's;
+- :class:`TDErrorSelector` (``"td_error"``): :meth:`SelectionModel.td_errors`, the 1-step TD error on the proxy
+  reward, from the replay buffer's rewards, next observations and dones;
+- :class:`NoveltySelector` (``"novelty"``): the distance, in the model's feature space
+  (:meth:`SelectionModel.state_features`), to the nearest labeled state; 0 everywhere while no state is labeled, so
+  the first queries are drawn uniformly.
 """
 
 from __future__ import annotations
@@ -34,32 +28,65 @@ from __future__ import annotations
 import dataclasses
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, ClassVar, Literal, TypeGuard
+from typing import ClassVar, Literal, Protocol
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.utils import obs_as_tensor
-from torch import nn
+from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
-from sb3_icopro.common.diagnostics import q_values_in_batches
-from sb3_icopro.common.losses import action_distance, td_targets
-from sb3_icopro.common.policies import DuelingHead
-from sb3_icopro.common.replay import observations_at, transitions_at
+from sb3_icopro.common.batching import BATCH_SIZE, TensorObservations, actor_features, in_batches, q_features
+from sb3_icopro.common.labeled_buffer import LabeledBuffer
 from sb3_icopro.common.segments import Segment
 from sb3_icopro.labels.types import Query
-
-if TYPE_CHECKING:
-    from sb3_icopro.common.corrective_dqn import CorrectiveDQN
 
 Reduce = Literal["mean", "max"]
 REDUCTIONS: tuple[Reduce, ...] = ("mean", "max")
 UNIFORM = "uniform"
 #: The uniform share of a mixture named ``"<selector>+uniform"``.
 DEFAULT_UNIFORM_SHARE = 0.25
-#: States evaluated per forward pass.
-BATCH_SIZE = 256
+
+
+class SelectionModel(Protocol):
+    """What a query selector needs from a model: its replay and labeled data, and per-state quantities.
+
+    The per-state methods take observations as the networks see them (normalised, on the model's device) and are
+    called without gradients, with the networks in evaluation mode.
+    """
+
+    @property
+    def labeled_buffer(self) -> LabeledBuffer:
+        """The labels held."""
+        ...
+
+    def replay_observations(self, positions: np.ndarray, env_indices: np.ndarray) -> TensorObservations:
+        """The replay buffer's observations at (``positions``, ``env_indices``), as the networks see them."""
+        ...
+
+    def replay_transitions(self, positions: np.ndarray, env_indices: np.ndarray) -> ReplayBufferSamples:
+        """The replay buffer's 1-step transitions at (``positions``, ``env_indices``), read env by env."""
+        ...
+
+    def labeled_observations(self, indices: np.ndarray) -> TensorObservations:
+        """The labeled buffer's observations at ``indices``, as the networks see them."""
+        ...
+
+    def value_spread(self, observations: TensorObservations) -> np.ndarray:
+        """(N,) how unsure the model is of its action in each state: the higher, the less sure."""
+        ...
+
+    def reference_disagreement(self, observations: TensorObservations) -> np.ndarray:
+        """(N,) how far the model's action is from its reference network's in each state (0 where they agree)."""
+        ...
+
+    def td_errors(self, samples: ReplayBufferSamples) -> th.Tensor:
+        """(N,) the absolute 1-step TD error of each transition on its stored (proxy) reward."""
+        ...
+
+    def state_features(self, observations: TensorObservations) -> th.Tensor:
+        """(N, features) what the model's last layer reads in each state."""
+        ...
 
 
 class QuerySelector(ABC):
@@ -77,12 +104,12 @@ class QuerySelector(ABC):
         return self.selector_name or type(self).__name__
 
     @abstractmethod
-    def score(self, model: CorrectiveDQN, segments: Sequence[Segment]) -> np.ndarray:
+    def score(self, model: SelectionModel, segments: Sequence[Segment]) -> np.ndarray:
         """Score each candidate segment; the higher, the sooner it is queried.
 
         Called between collection and training, with the networks in evaluation mode.
 
-        :param model: the algorithm (its ``q_net``, ``q_net_target``, ``replay_buffer``, ``labeled_buffer``, ...)
+        :param model: the algorithm, read through :class:`SelectionModel`
         :param segments: the candidates, segments of the newest iteration in the replay buffer
         :return: (len(segments),) finite scores, or ``-inf``
         """
@@ -94,7 +121,7 @@ class UniformSelector(QuerySelector):
 
     selector_name: ClassVar[str | None] = UNIFORM
 
-    def score(self, model: CorrectiveDQN, segments: Sequence[Segment]) -> np.ndarray:
+    def score(self, model: SelectionModel, segments: Sequence[Segment]) -> np.ndarray:
         return np.zeros(len(segments))
 
 
@@ -128,7 +155,7 @@ class MixtureSelector(QuerySelector):
         """How many of ``n_queries`` are drawn uniformly."""
         return min(n_queries, math.ceil(round(self.uniform_share * n_queries, 9)))
 
-    def score(self, model: CorrectiveDQN, segments: Sequence[Segment]) -> np.ndarray:
+    def score(self, model: SelectionModel, segments: Sequence[Segment]) -> np.ndarray:
         return self.selector.score(model, segments)
 
 
@@ -146,10 +173,10 @@ class StepScoreSelector(QuerySelector):
             raise ValueError(f"reduce must be one of {REDUCTIONS}, got {self.reduce!r}")
 
     @abstractmethod
-    def step_scores(self, model: CorrectiveDQN, positions: np.ndarray, env_indices: np.ndarray) -> np.ndarray:
+    def step_scores(self, model: SelectionModel, positions: np.ndarray, env_indices: np.ndarray) -> np.ndarray:
         """(N,) a score per step at (``positions``, ``env_indices``) of the replay buffer."""
 
-    def score(self, model: CorrectiveDQN, segments: Sequence[Segment]) -> np.ndarray:
+    def score(self, model: SelectionModel, segments: Sequence[Segment]) -> np.ndarray:
         if not segments:
             return np.zeros(0)
         positions = np.concatenate([segment.positions for segment in segments])
@@ -161,42 +188,23 @@ class StepScoreSelector(QuerySelector):
 
 @dataclass(frozen=True)
 class UncertaintySelector(StepScoreSelector):
-    """Segments where the greedy action's Q-value is closest to the runner-up's: score ``-(Q_1st - Q_2nd)``."""
+    """Segments where the model is least sure of its action (:meth:`SelectionModel.value_spread`)."""
 
     selector_name: ClassVar[str | None] = "uncertainty"
 
-    def step_scores(self, model: CorrectiveDQN, positions: np.ndarray, env_indices: np.ndarray) -> np.ndarray:
-        if is_actor_critic(model):
-
-            def critics_spread(observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
-                values = th.cat(model.critic(observations, model.deterministic_actions(observations)), dim=1)
-                return (values.max(dim=1).values - values.min(dim=1).values).reshape(-1)
-
-            return in_batches(critics_spread, replay_observations(model, positions, env_indices))
-        q_values = q_values_in_batches(model.q_net, replay_observations(model, positions, env_indices), BATCH_SIZE)
-        if q_values.shape[1] < 2:
-            return np.zeros(len(q_values))
-        top_two = np.sort(q_values, axis=1)[:, -2:]
-        return top_two[:, 0] - top_two[:, 1]
+    def step_scores(self, model: SelectionModel, positions: np.ndarray, env_indices: np.ndarray) -> np.ndarray:
+        return model.value_spread(model.replay_observations(positions, env_indices))
 
 
 @dataclass(frozen=True)
 class DisagreementSelector(StepScoreSelector):
-    """Segments where the online and target networks' greedy actions differ: the share of such steps."""
+    """Segments where the model's action departs most from its reference network's
+    (:meth:`SelectionModel.reference_disagreement`)."""
 
     selector_name: ClassVar[str | None] = "disagreement"
 
-    def step_scores(self, model: CorrectiveDQN, positions: np.ndarray, env_indices: np.ndarray) -> np.ndarray:
-        observations = replay_observations(model, positions, env_indices)
-        if is_actor_critic(model):
-
-            def distance(batch: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
-                return action_distance(model.deterministic_actions(batch), model.reference_actions(batch))
-
-            return in_batches(distance, observations)
-        online = q_values_in_batches(model.q_net, observations, BATCH_SIZE).argmax(axis=1)
-        target = q_values_in_batches(model.q_net_target, observations, BATCH_SIZE).argmax(axis=1)
-        return (online != target).astype(np.float64)
+    def step_scores(self, model: SelectionModel, positions: np.ndarray, env_indices: np.ndarray) -> np.ndarray:
+        return model.reference_disagreement(model.replay_observations(positions, env_indices))
 
 
 @dataclass(frozen=True)
@@ -205,31 +213,20 @@ class TDErrorSelector(StepScoreSelector):
 
     selector_name: ClassVar[str | None] = "td_error"
 
-    def step_scores(self, model: CorrectiveDQN, positions: np.ndarray, env_indices: np.ndarray) -> np.ndarray:
-        assert model.replay_buffer is not None
-        order = np.argsort(env_indices, kind="stable")  # transitions_at reads env by env
+    def step_scores(self, model: SelectionModel, positions: np.ndarray, env_indices: np.ndarray) -> np.ndarray:
+        order = np.argsort(env_indices, kind="stable")  # transitions are read env by env
         errors = np.empty(len(positions))
         with th.no_grad():
             for start in range(0, len(order), BATCH_SIZE):
                 chosen = order[start : start + BATCH_SIZE]
-                samples = transitions_at(model.replay_buffer, positions[chosen], env_indices[chosen], model._vec_normalize_env)
-                if is_actor_critic(model):
-                    q_taken = model.min_q(samples.observations, samples.actions)
-                    next_actions = model.deterministic_actions(samples.next_observations)
-                    next_values = th.cat(model.critic_target(samples.next_observations, next_actions), dim=1)
-                    target = td_targets(next_values.min(dim=1, keepdim=True).values, samples, model.gamma)
-                else:
-                    q_taken = model.q_net(samples.observations).gather(1, samples.actions.long())
-                    target = td_targets(
-                        model.q_net_target(samples.next_observations), samples, model.gamma, model.value_rescaling
-                    )
-                errors[chosen] = (target - q_taken).abs().squeeze(1).cpu().numpy()
+                samples = model.replay_transitions(positions[chosen], env_indices[chosen])
+                errors[chosen] = model.td_errors(samples).cpu().numpy()
         return errors
 
 
 @dataclass(frozen=True)
 class NoveltySelector(StepScoreSelector):
-    """Segments farthest, in the Q-network's feature space, from the states already labeled.
+    """Segments farthest, in the model's feature space, from the states already labeled.
 
     :param max_reference: labeled states compared with (evenly spaced over the labeled buffer when it holds more)
     """
@@ -242,29 +239,23 @@ class NoveltySelector(StepScoreSelector):
         if self.max_reference < 1:
             raise ValueError(f"max_reference must be >= 1, got {self.max_reference}")
 
-    def step_scores(self, model: CorrectiveDQN, positions: np.ndarray, env_indices: np.ndarray) -> np.ndarray:
+    def step_scores(self, model: SelectionModel, positions: np.ndarray, env_indices: np.ndarray) -> np.ndarray:
         labels = model.labeled_buffer
         if len(labels) == 0:
             return np.zeros(len(positions))
         chosen = np.unique(np.linspace(0, len(labels) - 1, min(len(labels), self.max_reference)).astype(np.int64))
-
-        def features(observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
-            return (
-                actor_features(model.actor, observations) if is_actor_critic(model) else q_features(model.q_net, observations)
-            )
-
         with th.no_grad():
             reference = th.cat(
                 [
-                    features(labels.get(chosen[start : start + BATCH_SIZE], model._vec_normalize_env)[0])
+                    model.state_features(model.labeled_observations(chosen[start : start + BATCH_SIZE]))
                     for start in range(0, len(chosen), BATCH_SIZE)
                 ]
             )
 
-            def nearest(observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
-                return th.cdist(features(observations), reference).min(dim=1).values
+            def nearest(observations: TensorObservations) -> th.Tensor:
+                return th.cdist(model.state_features(observations), reference).min(dim=1).values
 
-            return in_batches(nearest, replay_observations(model, positions, env_indices))
+            return in_batches(nearest, model.replay_observations(positions, env_indices))
 
 
 SELECTORS: dict[str, type[QuerySelector]] = {
@@ -347,13 +338,12 @@ class SegmentSelection:
 
 
 def select_segments(
-    selector: QuerySelector, model: CorrectiveDQN, segments: Sequence[Segment], n_queries: int
+    selector: QuerySelector, model: SelectionModel, segments: Sequence[Segment], n_queries: int
 ) -> SegmentSelection:
     """Choose ``n_queries`` of the candidate ``segments``: the top scores (ties in random order), and a mixture's
     uniform share drawn uniformly from the others.
 
-    A :class:`UniformSelector` makes exactly the reference's (and sb3-icopro 0.2's) one call to ``np.random.choice``,
-    so a seeded run draws the same segments as before query selection existed.
+    A :class:`UniformSelector` makes exactly the reference's one call to ``np.random.choice`` and scores nothing.
     """
     n_candidates = len(segments)
     if not 0 <= n_queries <= n_candidates:
@@ -385,70 +375,9 @@ def select_segments(
     )
 
 
-# ---------------------------------------------------------------------------------------------- model quantities
-def replay_observations(
-    model: CorrectiveDQN, positions: np.ndarray, env_indices: np.ndarray
-) -> th.Tensor | dict[str, th.Tensor]:
-    """The stored observations at (``positions``, ``env_indices``), normalised as in training, on the model's device."""
-    assert model.replay_buffer is not None
-    buffer = model.replay_buffer
-    observations = buffer._normalize_obs(observations_at(buffer, positions, env_indices), model._vec_normalize_env)  # type: ignore[arg-type]
-    return obs_as_tensor(observations, model.device)
-
-
-def in_batches(function: Callable[[Any], th.Tensor], observations: th.Tensor | dict[str, th.Tensor]) -> np.ndarray:
-    """``function`` (a per-state tensor) over ``observations`` in batches of :data:`BATCH_SIZE`, without gradients."""
-    first = next(iter(observations.values())) if isinstance(observations, dict) else observations
-    parts = []
-    with th.no_grad():
-        for start in range(0, len(first), BATCH_SIZE):
-            if isinstance(observations, dict):
-                batch: Any = {key: value[start : start + BATCH_SIZE] for key, value in observations.items()}
-            else:
-                batch = observations[start : start + BATCH_SIZE]
-            parts.append(function(batch).cpu().numpy())
-    return np.concatenate(parts) if parts else np.zeros(0)
-
-
-def is_actor_critic(model: object) -> TypeGuard[Any]:
-    """Whether ``model`` is an actor-critic of the corrective loop (``ICoProSAC``, ``PVPTD3``: Box actions, an actor
-    and critics) rather than a Q-network one (``ICoPro`` and its baselines). (Narrowed to ``Any``: their actor and
-    critics are SB3's SAC or TD3 attributes, which the mixin ``CorrectiveActorCritic`` does not declare.)"""
-    return not hasattr(model, "q_net") and hasattr(model, "actor") and hasattr(model, "critic")
-
-
-def actor_features(actor: nn.Module, observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
-    """An SB3 actor's features of ``observations``: its features extractor, then its hidden layers (SAC's
-    ``latent_pi``; TD3's ``mu`` without its last linear layer and tanh), i.e. what its action layer reads.
-
-    :return: (N, features) float tensor
-    """
-    features = actor.extract_features(observations, actor.features_extractor)  # type: ignore[operator]
-    if isinstance(getattr(actor, "latent_pi", None), nn.Module):
-        return actor.latent_pi(features)  # type: ignore[operator]
-    mu = getattr(actor, "mu", None)
-    if isinstance(mu, nn.Sequential) and len(mu) > 2:
-        return mu[:-2](features)
-    return features
-
-
-def q_features(q_net: nn.Module, observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
-    """The Q-network's features of ``observations``: its features extractor, then its hidden layers (a dueling
-    network's shared trunk), i.e. what its last linear layer reads.
-
-    :param q_net: an SB3 ``QNetwork`` or a :class:`~sb3_icopro.common.policies.DuelingQNetwork`
-    :return: (N, features) float tensor
-    """
-    features = q_net.extract_features(observations, q_net.features_extractor)  # type: ignore[operator]
-    head = q_net.q_net
-    if isinstance(head, DuelingHead):
-        return head.trunk(features)
-    if isinstance(head, nn.Sequential) and len(head) > 1:
-        return head[:-1](features)
-    return features
-
-
+# BATCH_SIZE, in_batches, actor_features and q_features live in sb3_icopro.common.batching; re-exported here.
 __all__ = [
+    "BATCH_SIZE",
     "DEFAULT_UNIFORM_SHARE",
     "SELECTORS",
     "DisagreementSelector",
@@ -457,14 +386,14 @@ __all__ = [
     "QuerySelection",
     "QuerySelector",
     "SegmentSelection",
+    "SelectionModel",
     "StepScoreSelector",
     "TDErrorSelector",
     "UncertaintySelector",
     "UniformSelector",
     "actor_features",
-    "is_actor_critic",
+    "in_batches",
     "make_selector",
     "q_features",
-    "replay_observations",
     "select_segments",
 ]

@@ -9,11 +9,13 @@ import torch as th
 from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.dqn.policies import DQNPolicy
 
-from sb3_icopro.common.corrective_dqn import CorrectiveDQN, PropagationBatch
+from sb3_icopro.common.corrective.dqn import CorrectiveDQN
+from sb3_icopro.common.corrective.finetune import FinetunePhase, FinetuneStep
+from sb3_icopro.common.corrective.propagation import PropagationBatch
 from sb3_icopro.common.losses import large_margin_loss
 
 
-class ICoPro(CorrectiveDQN):
+class ICoPro(FinetunePhase, CorrectiveDQN):
     """ICoPro: a DQN that learns from a proxy reward and a labeler's corrective actions.
 
     Each iteration collects ``steps_per_iteration`` env steps, then ``train()`` runs the paper's phases in order:
@@ -23,7 +25,7 @@ class ICoPro(CorrectiveDQN):
 
     Paper: https://arxiv.org/abs/2410.05782. Reference values below are those of the paper's code (C51 agent).
     The iteration, query, buffer and DQN parameters are those of
-    :class:`~sb3_icopro.common.corrective_dqn.CorrectiveDQN` (``steps_per_iteration``, ``segment_length``,
+    :class:`~sb3_icopro.common.corrective.dqn.CorrectiveDQN` (``steps_per_iteration``, ``segment_length``,
     ``queries_per_iteration``, ``max_labels``, ``propagation_recent_iterations``, ``n_steps``, ...).
 
     :param policy: the policy model (``MlpPolicy``, ``CnnPolicy``, ``MultiInputPolicy``)
@@ -43,9 +45,9 @@ class ICoPro(CorrectiveDQN):
     :param correction_share: the share of the label losses' weight (finetune, and the propagation's label term)
         that goes to corrections, the rest to "all good" labels; the finetune phase's accuracy is weighted the same
         way. None (default, reference): every label weighs the same, so where most segments are "all good" the
-        agent's own actions flood the labels (e.g. UP on Freeway: docs/results.md)
+        agent's own actions make up most of the labels
     :param _init_setup_model: build the networks now
-    :param kwargs: the parameters of :class:`~sb3_icopro.common.corrective_dqn.CorrectiveDQN`
+    :param kwargs: the parameters of :class:`~sb3_icopro.common.corrective.dqn.CorrectiveDQN`
     """
 
     def __init__(
@@ -66,32 +68,20 @@ class ICoPro(CorrectiveDQN):
         **kwargs: Any,
     ) -> None:
         super().__init__(policy, env, _init_setup_model=False, **kwargs)
-        self.use_finetune = use_finetune
-        self.finetune_target_accuracy = finetune_target_accuracy
-        self.finetune_max_epochs = finetune_max_epochs
-        self.finetune_learning_rate = finetune_learning_rate
-        self.label_weight = label_weight
-        self.pseudo_label_weight = pseudo_label_weight
-        self.use_pseudo_labels = use_pseudo_labels
-        self.use_td = use_td
-        self.margin = margin
-        self.correction_share = correction_share
-        self.n_finetune_updates = 0
+        self._init_icopro_phases(
+            use_finetune=use_finetune,
+            finetune_target_accuracy=finetune_target_accuracy,
+            finetune_max_epochs=finetune_max_epochs,
+            finetune_learning_rate=finetune_learning_rate,
+            label_weight=label_weight,
+            pseudo_label_weight=pseudo_label_weight,
+            use_pseudo_labels=use_pseudo_labels,
+            use_td=use_td,
+            margin=margin,
+            correction_share=correction_share,
+        )
         if _init_setup_model:
             self._setup_model()
-
-    def _check_hyperparameters(self) -> None:
-        super()._check_hyperparameters()
-        if not 0.0 < self.finetune_target_accuracy <= 1.0:
-            raise ValueError(f"finetune_target_accuracy must lie in (0, 1], got {self.finetune_target_accuracy}")
-        if self.finetune_max_epochs < 1:
-            raise ValueError(f"finetune_max_epochs must be >= 1, got {self.finetune_max_epochs}")
-        if self.margin < 0:
-            raise ValueError(f"margin must be >= 0, got {self.margin}")
-        if self.correction_share is not None and not 0.0 <= self.correction_share <= 1.0:
-            raise ValueError(f"correction_share must be None or lie in [0, 1], got {self.correction_share}")
-        if not (self.use_td or self.label_weight > 0 or (self.use_pseudo_labels and self.pseudo_label_weight > 0)):
-            raise ValueError("The propagation phase has no loss term: enable use_td, label_weight or pseudo-labels")
 
     def train(self, gradient_steps: int, batch_size: int = 128) -> None:
         """One ICoPro iteration after collection: query, finetune, target sync, propagation."""
@@ -104,37 +94,25 @@ class ICoPro(CorrectiveDQN):
         self.propagation_phase()
         self.end_iteration()
 
-    def finetune_phase(self) -> None:
-        """Fit Q to the labels alone with the large-margin loss, until the training accuracy reaches the target."""
-        labels = self.labeled_buffer
-        if len(labels) == 0:
-            return
-        # A fresh optimizer each phase, as in the reference.
-        optimizer = self.policy.optimizer_class(  # type: ignore[call-arg]
-            self.q_net.parameters(), lr=self.finetune_learning_rate, **self.policy.optimizer_kwargs
-        )
-        accuracy, epoch = 0.0, 0
-        losses: list[float] = []
-        while epoch < self.finetune_max_epochs and accuracy < self.finetune_target_accuracy:
-            epoch += 1
-            weight_correct, weight_total, losses = 0.0, 0.0, []
-            for indices in labels.shuffled_batches(self.batch_size):
-                observations, label_actions = labels.get(indices, self._vec_normalize_env)
-                weights = labels.balance_weights(indices, self.correction_share)
-                q_values = self.q_net(observations)
-                loss = large_margin_loss(q_values, label_actions, self.margin, weights)
-                correct = (q_values.argmax(dim=1) == label_actions).float()
-                weight_correct += float(correct.sum() if weights is None else (correct * weights).sum())
-                weight_total += float(len(indices) if weights is None else weights.sum())
-                losses.append(loss.item())
-                self._gradient_step(optimizer, loss)
-                self.n_finetune_updates += 1
-            accuracy = weight_correct / weight_total
-        self.logger.record("train/finetune_loss", float(np.mean(losses)))
-        self.logger.record("train/finetune_accuracy", accuracy)
-        self.logger.record("train/finetune_epochs", epoch)
-        self.logger.record("train/finetune_n_updates", self.n_finetune_updates, exclude="tensorboard")
+    # finetune phase ----------------------------------------------------------------------------------------
+    def finetune_parameters(self) -> list[th.nn.Parameter]:
+        """Q's parameters."""
+        return list(self.q_net.parameters())
 
+    def finetune_step(self, indices: np.ndarray) -> FinetuneStep:
+        """The large-margin loss on the labels at ``indices``; a label is fitted where it is Q's greedy action."""
+        labels = self.labeled_buffer
+        observations, label_actions = labels.get(indices, self._vec_normalize_env)
+        weights = labels.balance_weights(indices, self.correction_share)
+        q_values = self.q_net(observations)
+        loss = large_margin_loss(q_values, label_actions, self.margin, weights)
+        return FinetuneStep(loss, (q_values.argmax(dim=1) == label_actions).float(), weights)
+
+    def finetune_gradient_step(self, optimizer: th.optim.Optimizer, loss: th.Tensor) -> None:
+        """A gradient step clipped to ``max_grad_norm``, as in the propagation phase."""
+        self._gradient_step(optimizer, loss)
+
+    # propagation phase ---------------------------------------------------------------------------------------
     def propagation_loss(self, batch: PropagationBatch) -> dict[str, th.Tensor]:
         """TD (1-step and n-step) + w_L * margin(labels) + w_T * margin(pseudo-labels)."""
         q_values = self.q_net(batch.samples.observations)

@@ -15,8 +15,10 @@ from stable_baselines3.common.utils import get_parameters_by_name, polyak_update
 from stable_baselines3.sac.policies import Actor, SACPolicy
 from torch.nn import functional as F
 
-from sb3_icopro.common.corrective import PropagationBatch, reject_replaced_keywords
-from sb3_icopro.common.corrective_actor_critic import CorrectiveActorCritic, LabelBatch
+from sb3_icopro.common.corrective.actor_critic import CorrectiveActorCritic, LabelBatch
+from sb3_icopro.common.corrective.checks import reject_replaced_keywords
+from sb3_icopro.common.corrective.finetune import FinetunePhase, FinetuneStep
+from sb3_icopro.common.corrective.propagation import PropagationBatch
 from sb3_icopro.common.losses import action_distance, actor_label_loss, critic_margin_loss, unsquashed_label_loss
 from sb3_icopro.common.query_selection import QuerySelection
 from sb3_icopro.common.segments import SegmentAlignment
@@ -25,7 +27,7 @@ from sb3_icopro.labels.types import Labeler, LabelSink
 LABEL_LOSS_SPACES = ("squashed", "unsquashed")
 
 
-class ICoProSAC(CorrectiveActorCritic, SAC):
+class ICoProSAC(FinetunePhase, CorrectiveActorCritic, SAC):
     """ICoPro for continuous actions: a SAC that learns from a proxy reward and a labeler's corrective actions.
 
     Each iteration collects ``steps_per_iteration`` env steps, then ``train()`` runs ICoPro's phases in order: query
@@ -36,7 +38,7 @@ class ICoProSAC(CorrectiveActorCritic, SAC):
     ``pseudo_label_weight``. ``use_td=False`` is the "labels only" variant.
 
     The iteration, query and label parameters are those of
-    :class:`~sb3_icopro.common.corrective_dqn.CorrectiveDQN`; the SAC parameters are SB3's, except ``train_freq``
+    :class:`~sb3_icopro.common.corrective.dqn.CorrectiveDQN`; the SAC parameters are SB3's, except ``train_freq``
     (must be left ``None``: an iteration is ``steps_per_iteration`` steps) and ``gradient_steps`` (-1, default:
     one shuffled pass over the transitions of the last ``propagation_recent_iterations`` iterations).
 
@@ -63,15 +65,14 @@ class ICoProSAC(CorrectiveActorCritic, SAC):
     :param label_loss_space: where the actor's label terms measure the error: ``"unsquashed"`` (default), on its
         Gaussian mean before the tanh (:func:`~sb3_icopro.common.losses.unsquashed_label_loss`), whose gradient does
         not vanish where the actor saturates, or ``"squashed"``, on its deterministic action
-        (:func:`~sb3_icopro.common.losses.actor_label_loss`), which left a saturated actor fitting 30-56% of its
-        labels on Pendulum (docs/results.md, "Continuous actions")
+        (:func:`~sb3_icopro.common.losses.actor_label_loss`), whose gradient vanishes where the actor saturates
     :param actor_q_normalization: None, or alpha: SAC's actor loss is divided by the batch's mean ``|Q(s, pi(s))|``
         (detached) and multiplied by alpha, as TD3+BC (Fujimoto and Gu, 2021) weighs its Q term against its
         behaviour-cloning term (alpha 2.5 there), so that the label terms keep their weight however large the
         proxy's values grow
     :param label_dimension_weights: weight of each action dimension's squared error in the actor's label terms
-        (None: all 1), for actions whose dimensions need different precision: on highway-continuous the steering
-        must be matched far more closely than the throttle (docs/results.md, "Continuous actions")
+        (None: all 1), for actions whose dimensions need different precision (e.g. a steering to be matched more
+        closely than a throttle)
     :param _init_setup_model: build the networks now
     """
 
@@ -167,49 +168,42 @@ class ICoProSAC(CorrectiveActorCritic, SAC):
             _init_setup_model=False,
         )
         self._init_corrective(
-            labeler,
-            label_store,
-            replay_buffer_class,
-            buffer_size,
-            steps_per_iteration,
-            segment_length,
-            segment_alignment,
-            queries_per_iteration,
-            query_selection,
-            max_labels,
-            labeled_buffer_size,
-            propagation_recent_iterations,
-            log_diagnostics,
+            labeler=labeler,
+            label_store=label_store,
+            replay_buffer_class=replay_buffer_class,
+            buffer_size=buffer_size,
+            steps_per_iteration=steps_per_iteration,
+            segment_length=segment_length,
+            segment_alignment=segment_alignment,
+            queries_per_iteration=queries_per_iteration,
+            query_selection=query_selection,
+            max_labels=max_labels,
+            labeled_buffer_size=labeled_buffer_size,
+            propagation_recent_iterations=propagation_recent_iterations,
+            log_diagnostics=log_diagnostics,
         )
-        self.use_finetune = use_finetune
-        self.finetune_target_accuracy = finetune_target_accuracy
-        self.finetune_max_epochs = finetune_max_epochs
-        self.finetune_learning_rate = finetune_learning_rate
-        self.label_weight = label_weight
-        self.pseudo_label_weight = pseudo_label_weight
-        self.use_pseudo_labels = use_pseudo_labels
-        self.use_td = use_td
-        self.margin = margin
+        self._init_icopro_phases(
+            use_finetune=use_finetune,
+            finetune_target_accuracy=finetune_target_accuracy,
+            finetune_max_epochs=finetune_max_epochs,
+            finetune_learning_rate=finetune_learning_rate,
+            label_weight=label_weight,
+            pseudo_label_weight=pseudo_label_weight,
+            use_pseudo_labels=use_pseudo_labels,
+            use_td=use_td,
+            margin=margin,
+            correction_share=correction_share,
+        )
         self.label_tolerance = label_tolerance
-        self.correction_share = correction_share
         self.label_loss_space = label_loss_space
         self.actor_q_normalization = actor_q_normalization
         self.label_dimension_weights = None if label_dimension_weights is None else tuple(map(float, label_dimension_weights))
-        self.n_finetune_updates = 0
         if _init_setup_model:
             self._setup_model()
 
     # -------------------------------------------------------------------------------------------------- set-up
     def _check_hyperparameters(self) -> None:
         super()._check_hyperparameters()
-        if not 0.0 < self.finetune_target_accuracy <= 1.0:
-            raise ValueError(f"finetune_target_accuracy must lie in (0, 1], got {self.finetune_target_accuracy}")
-        if self.finetune_max_epochs < 1:
-            raise ValueError(f"finetune_max_epochs must be >= 1, got {self.finetune_max_epochs}")
-        if self.margin < 0:
-            raise ValueError(f"margin must be >= 0, got {self.margin}")
-        if self.correction_share is not None and not 0.0 <= self.correction_share <= 1.0:
-            raise ValueError(f"correction_share must be None or lie in [0, 1], got {self.correction_share}")
         if self.label_loss_space not in LABEL_LOSS_SPACES:
             raise ValueError(f"label_loss_space must be one of {LABEL_LOSS_SPACES}, got {self.label_loss_space!r}")
         if self.actor_q_normalization is not None and self.actor_q_normalization <= 0:
@@ -222,8 +216,6 @@ class ICoProSAC(CorrectiveActorCritic, SAC):
                     f"label_dimension_weights must hold {n_dimensions} finite weights >= 0, not all 0 (one per action "
                     f"dimension), got {weights}"
                 )
-        if not (self.use_td or self.label_weight > 0 or (self.use_pseudo_labels and self.pseudo_label_weight > 0)):
-            raise ValueError("The propagation phase has no loss term: enable use_td, label_weight or pseudo-labels")
 
     def _setup_model(self) -> None:
         self._setup_corrective_model(lambda: SAC._setup_model(self))
@@ -247,37 +239,25 @@ class ICoProSAC(CorrectiveActorCritic, SAC):
         self.propagation_phase()
         self.end_iteration()
 
-    def finetune_phase(self) -> None:
-        """Fit the actor and the critics to the labels alone, until the share of labels fitted reaches the target."""
-        labels = self.labeled_buffer
-        if len(labels) == 0:
-            return
-        # One fresh optimizer each phase, as in the reference, over the actor's and the critics' parameters.
-        parameters = list({id(p): p for p in [*self.actor.parameters(), *self.critic.parameters()]}.values())
-        optimizer = self.policy.optimizer_class(  # type: ignore[call-arg]
-            parameters, lr=self.finetune_learning_rate, **self.policy.optimizer_kwargs
-        )
-        accuracy, epoch = 0.0, 0
-        losses: list[float] = []
-        while epoch < self.finetune_max_epochs and accuracy < self.finetune_target_accuracy:
-            epoch += 1
-            weight_fitted, weight_total, losses = 0.0, 0.0, []
-            for indices in labels.shuffled_batches(self.batch_size):
-                batch = self.label_batch(indices, self.correction_share)
-                actor_loss, actions = self.actor_label_terms(batch.observations, batch.label_actions, batch.weights)
-                loss = actor_loss + self.critic_label_terms(batch)
-                fitted = (action_distance(actions, batch.label_actions) <= self.label_tolerance).float()
-                weight_fitted += float(fitted.sum() if batch.weights is None else (fitted * batch.weights).sum())
-                weight_total += float(len(indices) if batch.weights is None else batch.weights.sum())
-                losses.append(loss.item())
-                self.optimizer_step([optimizer], loss)
-                self.n_finetune_updates += 1
-            accuracy = weight_fitted / weight_total
-        self.logger.record("train/finetune_loss", float(np.mean(losses)))
-        self.logger.record("train/finetune_accuracy", accuracy)
-        self.logger.record("train/finetune_epochs", epoch)
-        self.logger.record("train/finetune_n_updates", self.n_finetune_updates, exclude="tensorboard")
+    # finetune phase ----------------------------------------------------------------------------------------
+    def finetune_parameters(self) -> list[th.nn.Parameter]:
+        """The actor's and the critics' parameters (each once: they may share a features extractor)."""
+        return list({id(p): p for p in [*self.actor.parameters(), *self.critic.parameters()]}.values())
 
+    def finetune_step(self, indices: np.ndarray) -> FinetuneStep:
+        """The actor's label terms and the critics' margin loss on the labels at ``indices``; a label is fitted where
+        the actor's deterministic action lies within ``label_tolerance`` of it."""
+        batch = self.label_batch(indices, self.correction_share)
+        actor_loss, actions = self.actor_label_terms(batch.observations, batch.label_actions, batch.weights)
+        loss = actor_loss + self.critic_label_terms(batch)
+        fitted = (action_distance(actions, batch.label_actions) <= self.label_tolerance).float()
+        return FinetuneStep(loss, fitted, batch.weights)
+
+    def finetune_gradient_step(self, optimizer: th.optim.Optimizer, loss: th.Tensor) -> None:
+        """A plain gradient step, as SAC's."""
+        self.optimizer_step([optimizer], loss)
+
+    # target sync -------------------------------------------------------------------------------------------
     def reference_actions(self, observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
         """The pseudo-label actor's deterministic actions (the copy taken after the last finetune phase), scaled:
         what the ``"disagreement"`` query selector compares the actor's with, as ICoPro's compares Q with its target."""
@@ -289,18 +269,13 @@ class ICoProSAC(CorrectiveActorCritic, SAC):
         actor_stats = get_parameters_by_name(self.actor, ["running_"])
         polyak_update(actor_stats, get_parameters_by_name(self.pseudo_label_actor, ["running_"]), 1.0)
 
-    def propagation_phase(self) -> None:
-        """Gradient steps over the recent transitions: SAC's losses on the proxy reward, label and pseudo-label terms."""
-        optimizers = [self.actor.optimizer, self.critic.optimizer]
+    # propagation phase: SAC's losses on the proxy reward, label and pseudo-label terms ---------------------------
+    def propagation_optimizers(self) -> list[th.optim.Optimizer]:
+        """The actor's, the critics' and, when it is learned, the entropy coefficient's optimizers."""
+        optimizers = super().propagation_optimizers()
         if self.ent_coef_optimizer is not None:
             optimizers.append(self.ent_coef_optimizer)
-        self._update_learning_rate(optimizers)
-        logs: dict[str, list[float]] = {}
-        for batch in self.propagation_minibatches():
-            self._n_updates += 1
-            for name, value in self.propagation_step(batch).items():
-                logs.setdefault(name, []).append(value)
-        self.record_means(logs)
+        return optimizers
 
     def propagation_step(self, batch: PropagationBatch) -> dict[str, float]:
         """One minibatch: the entropy coefficient, then the critics, then the actor (SAC's order), then the target.

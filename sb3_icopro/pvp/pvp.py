@@ -9,7 +9,8 @@ import torch as th
 from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.dqn.policies import DQNPolicy
 
-from sb3_icopro.common.corrective_dqn import CorrectiveDQN, PropagationBatch
+from sb3_icopro.common.corrective.dqn import CorrectiveDQN
+from sb3_icopro.common.corrective.propagation import PropagationBatch
 from sb3_icopro.common.losses import proxy_value_loss
 
 
@@ -23,7 +24,7 @@ class PVP(CorrectiveDQN):
     :param env: the environment (its reward is ignored)
     :param proxy_value_weight: weight of the proxy-value (MSE) term beside the TD term (Peng et al.: 1)
     :param _init_setup_model: build the networks now
-    :param kwargs: the parameters of :class:`~sb3_icopro.common.corrective_dqn.CorrectiveDQN`
+    :param kwargs: the parameters of :class:`~sb3_icopro.common.corrective.dqn.CorrectiveDQN`
     """
 
     def __init__(

@@ -10,11 +10,12 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples, Schedule
 from stable_baselines3.common.utils import polyak_update
-from stable_baselines3.td3.policies import TD3Policy
+from stable_baselines3.td3.policies import Actor, TD3Policy
 from torch.nn import functional as F
 
-from sb3_icopro.common.corrective import PropagationBatch, reject_replaced_keywords
-from sb3_icopro.common.corrective_actor_critic import CorrectiveActorCritic, LabelBatch
+from sb3_icopro.common.corrective.actor_critic import CorrectiveActorCritic, LabelBatch
+from sb3_icopro.common.corrective.checks import reject_replaced_keywords
+from sb3_icopro.common.corrective.propagation import PropagationBatch
 from sb3_icopro.common.losses import proxy_value_loss
 from sb3_icopro.common.query_selection import QuerySelection
 from sb3_icopro.common.segments import SegmentAlignment
@@ -27,7 +28,7 @@ class PVPTD3(CorrectiveActorCritic, TD3):
     On labels drawn from the labeled buffer, each critic's Q(s, a^L) is pushed to +1 and, on a correction, its
     Q(s, a_agent) for the rejected agent action to -1 (MSE); every transition gets TD3's TD learning with reward 0.
     The actor follows TD3 (delayed, maximising the first critic). No finetune phase. The iteration and query
-    parameters are those of :class:`~sb3_icopro.common.corrective_dqn.CorrectiveDQN`, the others TD3's
+    parameters are those of :class:`~sb3_icopro.common.corrective.dqn.CorrectiveDQN`, the others TD3's
     (``train_freq`` must be left ``None``; ``gradient_steps=-1``: one pass over the recent transitions).
 
     :param policy: the policy model (``MlpPolicy``, ``CnnPolicy``, ``MultiInputPolicy``)
@@ -37,14 +38,15 @@ class PVPTD3(CorrectiveActorCritic, TD3):
     :param proxy_value_weight: weight of the proxy-value (MSE) term beside the TD term (Peng et al.: 1)
     :param label_tolerance: the distance (a share of the action range) within which an action counts as the
         label's, for the diagnostics
-    :param learning_rate: Adam learning rate of the actor and the critics: Peng et al.'s 1e-4 (TD3's 1e-3 drives
-        the actor into tanh saturation before the labels have shaped the critics)
+    :param learning_rate: Adam learning rate of the actor and the critics (Peng et al.'s 1e-4)
     :param action_noise: TD3's exploration noise; give one (e.g. ``NormalActionNoise``): without it the critics
         only see the actor's own actions
     :param _init_setup_model: build the networks now
     """
 
     policy: TD3Policy
+    actor: Actor
+    actor_target: Actor
 
     def __init__(
         self,
@@ -116,19 +118,19 @@ class PVPTD3(CorrectiveActorCritic, TD3):
             _init_setup_model=False,
         )
         self._init_corrective(
-            labeler,
-            label_store,
-            replay_buffer_class,
-            buffer_size,
-            steps_per_iteration,
-            segment_length,
-            segment_alignment,
-            queries_per_iteration,
-            query_selection,
-            max_labels,
-            labeled_buffer_size,
-            propagation_recent_iterations,
-            log_diagnostics,
+            labeler=labeler,
+            label_store=label_store,
+            replay_buffer_class=replay_buffer_class,
+            buffer_size=buffer_size,
+            steps_per_iteration=steps_per_iteration,
+            segment_length=segment_length,
+            segment_alignment=segment_alignment,
+            queries_per_iteration=queries_per_iteration,
+            query_selection=query_selection,
+            max_labels=max_labels,
+            labeled_buffer_size=labeled_buffer_size,
+            propagation_recent_iterations=propagation_recent_iterations,
+            log_diagnostics=log_diagnostics,
         )
         self.proxy_value_weight = proxy_value_weight
         self.label_tolerance = label_tolerance
@@ -144,16 +146,6 @@ class PVPTD3(CorrectiveActorCritic, TD3):
         self.query_labels()
         self.propagation_phase()
         self.end_iteration()
-
-    def propagation_phase(self) -> None:
-        """TD3's gradient steps over the recent transitions, with reward 0 and the proxy-value term."""
-        self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
-        logs: dict[str, list[float]] = {}
-        for batch in self.propagation_minibatches():
-            self._n_updates += 1
-            for name, value in self.propagation_step(batch).items():
-                logs.setdefault(name, []).append(value)
-        self.record_means(logs)
 
     def propagation_step(self, batch: PropagationBatch) -> dict[str, float]:
         """One minibatch: the critics (TD with reward 0, proxy values on labels), then, every ``policy_delay``

@@ -8,7 +8,8 @@ import torch as th
 from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.dqn.policies import DQNPolicy
 
-from sb3_icopro.common.corrective_dqn import CorrectiveDQN, PropagationBatch
+from sb3_icopro.common.corrective.dqn import CorrectiveDQN
+from sb3_icopro.common.corrective.propagation import PropagationBatch
 
 
 class RLIF(CorrectiveDQN):
@@ -21,7 +22,7 @@ class RLIF(CorrectiveDQN):
     :param env: the environment (its reward is ignored)
     :param intervention_penalty: the reward of a corrected transition (Luo et al.: -1)
     :param _init_setup_model: build the networks now
-    :param kwargs: the parameters of :class:`~sb3_icopro.common.corrective_dqn.CorrectiveDQN` (``n_steps`` must be 1)
+    :param kwargs: the parameters of :class:`~sb3_icopro.common.corrective.dqn.CorrectiveDQN` (``n_steps`` must be 1)
     """
 
     def __init__(
