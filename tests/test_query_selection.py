@@ -450,3 +450,46 @@ def test_continuous_novelty_picks_the_segment_farthest_from_the_labels():
     scores = NoveltySelector().score(model, model.candidate_segments())
     assert np.argmax(scores) == 1 and np.all(scores[[0, 2, 3]] < 1e-3) and scores[1] > 10  # cdist: float32 error
     assert chosen_with("novelty", model) == [1]
+
+
+# ------------------------------------------------------------------------------- the protocol: any model family
+class ThirdFamily:
+    """Not an algorithm: the least a model must give the selectors (:class:`SelectionModel`), from fixed tables.
+
+    The state at replay position p has the value p; the quantities are simple functions of it.
+    """
+
+    def __init__(self, n_labels: int = 0) -> None:
+        self.labeled_buffer = [0] * n_labels  # only its length is read here
+
+    def replay_observations(self, positions, env_indices):
+        return th.as_tensor(positions, dtype=th.float32).reshape(-1, 1)
+
+    def replay_transitions(self, positions, env_indices):
+        return self.replay_observations(positions, env_indices)
+
+    def labeled_observations(self, indices):
+        return th.zeros(len(indices), 1)
+
+    def value_spread(self, observations):
+        return observations.reshape(-1).numpy() % 7
+
+    def reference_disagreement(self, observations):
+        return (observations.reshape(-1).numpy() >= 30).astype(np.float64)
+
+    def td_errors(self, samples):
+        return (samples.reshape(-1) - 12).abs()
+
+    def state_features(self, observations):
+        return observations
+
+
+def test_selectors_read_only_what_the_protocol_names():
+    """A new family of models needs no change to the selectors: each reads only its SelectionModel methods."""
+    model = ThirdFamily()
+    segments = [Segment(0, np.arange(start, start + 10)) for start in (0, 10, 20, 30)]
+    np.testing.assert_allclose(UncertaintySelector(reduce="max").score(model, segments), [6, 6, 6, 6])
+    np.testing.assert_array_equal(DisagreementSelector().score(model, segments), [0, 0, 0, 1])
+    assert int(np.argmax(TDErrorSelector().score(model, segments))) == 3
+    np.testing.assert_array_equal(NoveltySelector().score(model, segments), np.zeros(4))
+    np.testing.assert_allclose(NoveltySelector().score(ThirdFamily(n_labels=2), segments), [4.5, 14.5, 24.5, 34.5])
