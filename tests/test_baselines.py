@@ -9,7 +9,7 @@ from stable_baselines3.common.envs import FakeImageEnv
 from torch.nn import functional as F
 
 from sb3_icopro import PVP, RLIF, DQfD, ICoPro
-from sb3_icopro.common.corrective_dqn import PropagationBatch
+from sb3_icopro.common.corrective import PropagationBatch
 from sb3_icopro.common.replay import transitions_at
 from sb3_icopro.envs import ProxyRewardWrapper
 from sb3_icopro.pvp import pvp_loss
@@ -193,7 +193,7 @@ def test_every_dqn_keyword_is_taken_or_named_in_the_error():
 
     from stable_baselines3 import DQN
 
-    from sb3_icopro.common.corrective_dqn import REPLACED_DQN_KEYWORDS, CorrectiveDQN
+    from sb3_icopro.common.corrective import REPLACED_DQN_KEYWORDS, CorrectiveDQN
 
     ours = inspect.signature(CorrectiveDQN.__init__).parameters
     assert set(inspect.signature(DQN.__init__).parameters) <= set(ours)

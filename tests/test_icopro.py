@@ -12,7 +12,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.envs import FakeImageEnv, SimpleMultiObsEnv
 
 from sb3_icopro import ICoPro, LabelerCallback
-from sb3_icopro.common.corrective_dqn import PropagationBatch
+from sb3_icopro.common.corrective import PropagationBatch
 from sb3_icopro.common.losses import td_loss, td_targets
 from sb3_icopro.common.replay import transitions_at
 from sb3_icopro.labelers import Correction, InvalidCorrectionError
@@ -381,3 +381,17 @@ def test_load_replay_buffer_relinks_labels(tmp_path):
     assert (labels.label_actions_at(positions, envs) == -1).all()
     loaded.load_replay_buffer(tmp_path / "rb.pkl")
     np.testing.assert_array_equal(labels.label_actions_at(positions, envs), labels.actions[:4])
+
+
+def test_the_module_paths_before_the_corrective_package_still_import():
+    """Saved models and user code name these paths: they re-export what moved into sb3_icopro.common.corrective."""
+    from sb3_icopro.common import corrective, corrective_actor_critic, corrective_dqn, query_selection, segments
+
+    assert corrective_dqn.CorrectiveDQN is corrective.CorrectiveDQN
+    assert corrective_dqn.PropagationBatch is corrective.PropagationBatch
+    assert corrective_actor_critic.CorrectiveActorCritic is corrective.CorrectiveActorCritic
+    assert corrective_actor_critic.LabelBatch is corrective.LabelBatch
+    for name in ("CorrectiveAlgorithm", "reject_replaced_keywords", "default_steps_per_iteration", "LABELED_BUFFER_ENTRY"):
+        assert hasattr(corrective, name)
+    assert segments.Segment is corrective.Segment
+    assert query_selection.q_features.__module__ == "sb3_icopro.common.batching"

@@ -1,1 +1,2 @@
-"""Pieces shared by ICoPro and its baselines: the labeled buffer, losses, replay reading, segments."""
+"""Pieces shared by ICoPro and its baselines: the corrective loop (:mod:`sb3_icopro.common.corrective`), query
+selection, the labeled buffer, losses and diagnostics, policies, replay reading, batching, segments."""

@@ -34,8 +34,7 @@ def cut_segments(
 
     - ``align="end"``: cut back from each piece's end, so the last steps of every episode (the steps before a crash,
       where a correction matters most) are queryable and the piece's first steps are the ones left out;
-    - ``align="start"`` (default): cut from each piece's start (sb3-icopro 0.1's cut), leaving out an episode's last
-      steps.
+    - ``align="start"`` (default): cut from each piece's start, leaving out an episode's last steps.
 
     The reference code cut the iteration on a fixed grid that ignored episodes, so its segments included episode
     ends but could straddle two episodes; neither alignment here does.

@@ -57,7 +57,7 @@ class DiagnosticsLogging(OffPolicyAlgorithm):
             }
         else:
             flat = observations.reshape(-1, *observations.shape[2:])
-        flat = self.replay_buffer._normalize_obs(flat, self._vec_normalize_env)  # type: ignore[arg-type]
+        flat = self.replay_buffer._normalize_obs(flat, self._vec_normalize_env)
         obs_tensor, _ = self.policy.obs_to_tensor(flat)
         return obs_tensor
 
