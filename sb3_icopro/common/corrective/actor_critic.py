@@ -42,7 +42,9 @@ class LabelBatch:
 class CorrectiveActorCritic(CorrectiveAlgorithm):
     """Mixin for SB3's SAC and TD3 (``class X(CorrectiveActorCritic, SAC)``): Box actions, labels as vectors.
 
-    The subclass sets ``label_tolerance`` (a distance, a share of the action range) before ``_setup_model``.
+    The subclass sets ``label_tolerance`` (a distance, a share of the action range) before ``_setup_model`` and
+    implements :meth:`propagation_step` (its SB3 parent's update order); the query selectors' quantities
+    (:class:`~sb3_icopro.common.query_selection.SelectionModel`) come from the actor and the twin critics.
     """
 
     label_tolerance: float

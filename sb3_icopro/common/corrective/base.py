@@ -42,7 +42,7 @@ from sb3_icopro.common.corrective.checks import (
 )
 from sb3_icopro.common.corrective.propagation import PropagationBatch, propagation_minibatches
 from sb3_icopro.common.corrective.reporting import DiagnosticsLogging
-from sb3_icopro.common.corrective.round import QueryRound
+from sb3_icopro.common.corrective.round import QueryRound, discrete_actions
 from sb3_icopro.common.corrective.saving import append_labels, read_labels
 from sb3_icopro.common.labeled_buffer import LabeledBuffer
 from sb3_icopro.common.query_selection import QuerySelection, QuerySelector, SegmentSelection, make_selector, select_segments
@@ -267,7 +267,7 @@ class CorrectiveAlgorithm(DiagnosticsLogging):
         """The agent's actions at ``positions`` of env ``env_index``, as a labeler sees them: ``(T,)`` integers
         for a Discrete space (overridden for Box spaces, whose buffer holds scaled actions)."""
         assert self.replay_buffer is not None
-        return self.replay_buffer.actions[positions, env_index, 0].astype(np.int64)
+        return discrete_actions(self.replay_buffer)(positions, env_index)
 
     def make_queries(self, segments: Sequence[tuple[int, Segment]]) -> list[Query]:
         """Build the queries for (segment index, segment) pairs (see
