@@ -300,8 +300,14 @@ def test_save_and_load_keep_the_selector(tmp_path, selection):
 
 
 # ------------------------------------------------------------------------------------- uniform: today's behaviour
-def test_uniform_selection_repeats_the_recorded_run_bit_for_bit():
-    """The queries and final parameters of a run recorded at 7875b37, before query selection existed."""
+def test_uniform_selection_repeats_the_recorded_run():
+    """The queries and final parameters of a run recorded at 7875b37, before query selection existed.
+
+    The queries must be the same to the letter; the parameters to 1e-6, because torch's CPU kernels differ in the
+    last bits between processors (6e-8 at most between the recording machine and others, same torch). A real change
+    of behaviour moves the queries or the parameters by far more; the tests below compare old and new code in the
+    same process, bit for bit.
+    """
     recorded = np.load(DATA / "uniform_selection_cartpole.npz")
     if str(recorded["torch_version"]) != th.__version__:
         pytest.skip(f"recorded with torch {recorded['torch_version']}, this is {th.__version__}")
@@ -310,7 +316,7 @@ def test_uniform_selection_repeats_the_recorded_run_bit_for_bit():
 
     keys, parameters = uniform_run()
     np.testing.assert_array_equal(keys, recorded["keys"])
-    np.testing.assert_array_equal(parameters, recorded["parameters"])
+    np.testing.assert_allclose(parameters, recorded["parameters"], rtol=0, atol=1e-6)
 
 
 class LegacyDraw:
