@@ -1,27 +1,4 @@
-"""The labeler contract, re-exported from the labels data layer (:mod:`sb3_icopro.labels.types`) where it lives."""
+"""The labeler contract, re-exported from the labels data layer (:mod:`sb3_icopro.labels`) where it lives."""
 
-from sb3_icopro.labels.types import (
-    Action,
-    Correction,
-    InvalidCorrectionError,
-    Labeler,
-    LabelSink,
-    Observation,
-    Query,
-    is_continuous,
-    observation_length,
-    validate_corrections,
-)
-
-__all__ = [
-    "Action",
-    "Correction",
-    "InvalidCorrectionError",
-    "LabelSink",
-    "Labeler",
-    "Observation",
-    "Query",
-    "is_continuous",
-    "observation_length",
-    "validate_corrections",
-]
+from sb3_icopro.labels import *  # noqa: F403
+from sb3_icopro.labels import __all__ as __all__
