@@ -6,6 +6,7 @@ from collections.abc import Sequence
 
 import numpy as np
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.utils import obs_as_tensor
 
 from sb3_icopro.common.batching import TensorObservations
 from sb3_icopro.common.diagnostics import LabelFit, disagreement_share
@@ -58,8 +59,8 @@ class DiagnosticsLogging(OffPolicyAlgorithm):
         else:
             flat = observations.reshape(-1, *observations.shape[2:])
         flat = self.replay_buffer._normalize_obs(flat, self._vec_normalize_env)
-        obs_tensor, _ = self.policy.obs_to_tensor(flat)
-        return obs_tensor
+        # As the replay buffer's samples reach the networks (policy.obs_to_tensor would reject a Discrete (N, 1)).
+        return obs_as_tensor(flat, self.device)
 
     def log_query_diagnostics(self, queries: Sequence[Query], corrections: Sequence[Correction]) -> None:
         """Record how many queried states were corrected and, where the labeler says, how often it disagrees."""
