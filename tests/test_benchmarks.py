@@ -51,6 +51,7 @@ def study(name: str) -> types.ModuleType:
     return sys.modules[name]
 
 
+@pytest.mark.slow
 def test_smoke_mode_runs_in_parallel_and_resumes(tmp_path, capsys):
     out = tmp_path / "smoke.csv"
     run(*RUNNER, "--mode", "smoke", "--algos", *RESUMED, "--out", str(out), "--jobs", "2")
@@ -85,6 +86,7 @@ def test_smoke_mode_runs_in_parallel_and_resumes(tmp_path, capsys):
     assert "| cartpole-zero | icopro (expert) | 2 |" in table  # the diagnostics table, at the last iteration
 
 
+@pytest.mark.slow
 def test_smoke_mode_runs_every_algorithm(tmp_path, capsys):
     """Every other algorithm of the discrete task (the default ``--algos`` but those of the test above)."""
     out = tmp_path / "smoke.csv"
@@ -100,6 +102,7 @@ def test_smoke_mode_runs_every_algorithm(tmp_path, capsys):
     assert {line.split("/")[1] for line in printed.splitlines() if line.startswith("# ")} == CARTPOLE_ALGORITHMS
 
 
+@pytest.mark.slow
 def test_smoke_mode_runs_every_continuous_algorithm(tmp_path, capsys):
     """The continuous task's smoke runs (ICoProSAC, labels only, PVP-TD3, SAC on the proxy, the labeler's policy):
     SAC's 400 steps, one whole 1,000-step iteration for the others; the labels are action vectors. (ICoProSAC's
@@ -134,6 +137,7 @@ def test_interrupted_run_is_made_again(tmp_path):
     assert [row["env_steps"] for row in rows] == ["500", "1000"] and rows[0]["commit"] != "abc"
 
 
+@pytest.mark.slow
 def test_cost_benchmark_reports_ratios(tmp_path):
     out = tmp_path / "cost.json"
     run(
@@ -206,6 +210,7 @@ def test_memory_benchmark_measures_the_buffers_on_pong(tmp_path):
     assert report["projected_gb"]["frame_stack"] < report["projected_gb"]["sb3_nstep"] / 7
 
 
+@pytest.mark.slow
 def test_gpu_script_runs_on_a_cpu_with_a_tiny_budget(tmp_path):
     """benchmarks/gpu.sh without its set-up, a budget of seconds and tiny iterations: the report it writes."""
     out = tmp_path / "gpu.json"
@@ -372,6 +377,7 @@ def test_selection_variants_are_icopro_with_a_uniform_share():
         assert ALGOS[name.replace("icopro-", "icopro-sac-ent-0.1-")].kwargs["ent_coef"] == "auto_0.1"
 
 
+@pytest.mark.slow
 def test_every_cell_builds_what_the_snapshot_says():
     """Each task x algorithm x labeler builds the model, env, labeler and evaluation of tests/data/benchmark_cells.json
     (written at commit 7875b37, before the settings moved to zoo_configs/), so the results in docs/results.md stay
@@ -449,6 +455,7 @@ def _rollout(venv) -> str:
 TASK_NAMES = ["cartpole-zero", "highway-fast", "highway-fast-20k", "pong", "freeway", "pendulum-spin", "highway-continuous"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task_name", TASK_NAMES)
 def test_the_train_command_builds_what_the_benchmark_builds(task_name, tmp_path):
     """For every trained cell of the task, ``--commands``' command line makes rl-zoo3 build the model of the
@@ -479,6 +486,7 @@ def test_the_train_command_builds_what_the_benchmark_builds(task_name, tmp_path)
     assert train_command(harness.RunSpec(task_name, "labeler", "expert", 700, 1, "full"), action_space) is None
 
 
+@pytest.mark.slow
 def test_the_train_command_trains_the_benchmarks_network(tmp_path, capsys):
     """One cheap cell end to end: ``python -m sb3_icopro.train`` with the command ``--commands`` prints for
     it (cartpole-zero, icopro, expert, smoke mode: 1,000 steps) trains the benchmark's network, bit for bit, and
@@ -579,6 +587,7 @@ def test_finetune_fit_reports_each_label_loss_per_iteration(tmp_path):
         assert 0.0 <= iteration["finetune_accuracy"] <= 1.0 and 1 <= iteration["finetune_epochs"] <= 20
 
 
+@pytest.mark.slow
 def test_bc_ceiling_fits_each_variant_and_scale(tmp_path):
     out = tmp_path / "bc.json"
     run(
@@ -600,6 +609,7 @@ def test_bc_ceiling_fits_each_variant_and_scale(tmp_path):
         assert fit["true_return"] > 0
 
 
+@pytest.mark.slow
 def test_bc_ceiling_fits_box_actions_within_the_label_tolerance(tmp_path):
     out = tmp_path / "bc.json"
     run(

@@ -100,6 +100,7 @@ print(json.dumps([line.get_ydata().tolist() for line in plt.gca().get_lines()]))
 """
 
 
+@pytest.mark.slow
 def test_rl_zoo3_plots_show_the_true_return(trained, tmp_path):
     """rl-zoo3's own scripts, without flags that pick a key, draw the true return (the proxy is always 0)."""
     run = tmp_path / "logs" / "icopro" / f"{RUN_NAME}_1"
@@ -136,6 +137,7 @@ def test_continue_keeps_the_labels_and_adds_more(trained):
     assert np.array_equal(continued_observations[: len(actions)], observations)
 
 
+@pytest.mark.slow
 def test_train_with_subprocess_envs(tmp_path):
     """``--vec-env subproc`` with two envs: queries reach both workers' segments and no worker dies at a query."""
     common = ["--algo", "icopro", "--env", ENV_ID, "-conf", str(CONFIG_DIR / "icopro.yml"), "-f", "logs"]
@@ -161,6 +163,7 @@ def test_train_with_subprocess_envs(tmp_path):
     assert set(labels.env_index[: len(labels)].tolist()) == {0, 1}
 
 
+@pytest.mark.slow
 def test_atari_train_and_enjoy_through_the_cli(tmp_path):
     atari = ["--algo", "icopro", "--env", "BoxingNoFrameskip-v4", "-f", "logs"]
     tiny = ["labeler:None", "queries_per_iteration:0", "steps_per_iteration:50", "segment_length:5"]

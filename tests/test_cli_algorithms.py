@@ -15,6 +15,7 @@ RUN = "sb3_icopro-CartPoleZeroProxy-v1"
 SHARED = ["steps_per_iteration:200", "queries_per_iteration:4", "propagation_recent_iterations:5", "max_labels:12"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", [ICoPro, PVP, RLIF, DQfD, None])
 def test_every_algorithm_from_the_same_command(tmp_path, algo):
     name = algo.__name__.lower() if algo is not None else "dqn"

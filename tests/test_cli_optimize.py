@@ -8,6 +8,7 @@ import sys
 
 import numpy as np
 import optuna
+import pytest
 
 from sb3_icopro.zoo.experiment import ICoProExperimentManager
 from sb3_icopro.zoo.optimize import NET_ARCH
@@ -15,6 +16,7 @@ from sb3_icopro.zoo.optimize import NET_ARCH
 ENV_ID = "sb3_icopro/CartPoleZeroProxy-v1"
 
 
+@pytest.mark.slow
 def test_two_processes_search_one_study_on_the_true_return(tmp_path):
     storage, study_name = f"sqlite:///{tmp_path / 'study.db'}", "cartpole"
     # Created here, so the two processes do not both create its tables at once.

@@ -7,6 +7,7 @@ import sys
 
 import moviepy  # what rl-zoo3's record_video writes with (a dependency of rl-zoo3)
 import numpy as np
+import pytest
 
 from sb3_icopro.zoo.algos import ALGOS
 
@@ -18,6 +19,7 @@ def run_module(module: str, *args: str, cwd) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", module, *args], cwd=cwd, capture_output=True, text=True, timeout=300)
 
 
+@pytest.mark.slow
 def test_records_a_cartpole_video_headless(tmp_path):
     common = ["--algo", "icopro", "--env", ENV_ID, "-f", "logs"]
     train = [*common, "-n", "400", "--seed", "0", "--eval-freq", "-1", "-params", *SMALL]

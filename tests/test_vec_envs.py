@@ -157,6 +157,7 @@ def trained_on_cartpole(vec_env_cls: type[VecEnv], algo: type[ICoPro] | type[PVP
     return model
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", [ICoPro, PVP, RLIF, DQfD])
 def test_subprocess_cartpole_trains_as_in_this_process(algo: type[ICoPro]) -> None:
     """The zero-proxy CartPole in two worker processes, a few hundred steps with the expert asked with frames: the
