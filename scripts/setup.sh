@@ -30,7 +30,7 @@ if ! .venv/bin/python -c "import torch" 2>/dev/null; then
   echo "setup.sh: installing torch 2.13.0 (CPU)"
   pip_install torch==2.13.0
 fi
-TORCH_VERSION=$(.venv/bin/python -c "import torch; print(torch.__version__.split('+')[0])")
+TORCH_VERSION=$(.venv/bin/python -W ignore -c "import torch; print(torch.__version__.split('+')[0])")
 # Keep whatever torch is installed: a constraint stops any dependency from upgrading it.
 echo "torch==${TORCH_VERSION}" > .venv/torch-constraint.txt
 echo "setup.sh: installing sb3-icopro and its extras (a few minutes on a fresh machine)"

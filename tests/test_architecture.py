@@ -85,3 +85,23 @@ def test_dependencies_point_one_way(layer, must_not_reach):
 def test_no_module_is_longer_than_the_limit():
     long = {name: n for name, path in MODULES.items() if (n := len(path.read_text().splitlines())) > MAX_LINES}
     assert set(long) <= set(LONGER_MODULES), f"modules over {MAX_LINES} lines: {long}"
+
+
+def test_importing_the_algorithms_loads_no_store_salvage_labeler_or_expert():
+    """In a fresh interpreter: the algorithms and their core load neither the label store (nor its salvage) nor any
+    labeler or expert; the package's labelers still come from ``sb3_icopro`` on first use."""
+    import subprocess
+    import sys
+
+    algorithms = "sb3_icopro.common.corrective, sb3_icopro.icopro, sb3_icopro.icopro_sac, sb3_icopro.pvp, sb3_icopro.rlif"
+    code = (
+        f"import sys, {algorithms}, sb3_icopro.dqfd\n"
+        "print(sorted(m for m in sys.modules if m.startswith(('sb3_icopro.labelers', 'sb3_icopro.experts', "
+        "'sb3_icopro.labels.store', 'sb3_icopro.labels.salvage'))))\n"
+        "from sb3_icopro import LabelerCallback, OracleLabeler\n"
+        "print(OracleLabeler.__module__, LabelerCallback.__module__)\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    loaded, lazily = result.stdout.splitlines()
+    assert loaded == "[]"
+    assert lazily == "sb3_icopro.labelers.oracle sb3_icopro.labelers.callback"
