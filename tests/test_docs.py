@@ -108,3 +108,13 @@ def test_results_pages_show_the_commands_as_they_are_now():
         assert old == [], f"{page.name}: {old}"
     summary = (DOCS / "results.md").read_text()
     assert "python -m sb3_icopro.benchmark --mode full" in summary and "python -m sb3_icopro.train" in summary
+
+
+def test_every_import_the_docs_show_works():
+    """Each ``import sb3_icopro...`` / ``from sb3_icopro... import ...`` line of the README and the docs runs (a moved
+    name stays importable where the docs show it), in one fresh interpreter."""
+    pattern = re.compile(r"^\s*(from sb3_icopro[\w.]* import [\w, ]+|import sb3_icopro[\w.]*)\s*(#.*)?$", re.MULTILINE)
+    pages = [DOCS.parent / "README.md", *sorted(DOCS.rglob("*.md"))]
+    imports = sorted({match.group(1).strip() for page in pages for match in pattern.finditer(page.read_text())})
+    assert len(imports) >= 10
+    subprocess.run([sys.executable, "-c", "\n".join(imports)], check=True, timeout=300)
