@@ -34,7 +34,7 @@ TORCH_VERSION=$(.venv/bin/python -W ignore -c "import torch; print(torch.__versi
 # Keep whatever torch is installed: a constraint stops any dependency from upgrading it.
 echo "torch==${TORCH_VERSION}" > .venv/torch-constraint.txt
 echo "setup.sh: installing sb3-icopro and its extras (a few minutes on a fresh machine)"
-pip_install -c .venv/torch-constraint.txt -e ".[envs,zoo,web,bench,tests,docs]"
+pip_install -c .venv/torch-constraint.txt -e ".[envs,zoo,web,bench,cluster,tests,docs]"
 # The web labeler's browser test drives Debian's Chromium through Playwright (Playwright downloads no browser).
 if ! command -v chromium >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
   echo "setup.sh: installing Debian's chromium for the browser test"

@@ -2,7 +2,8 @@
 
     python -m sb3_icopro.benchmark --mode quick --out benchmarks/results/quick.csv
     python -m sb3_icopro.benchmark --mode full --tasks highway-fast --jobs 2
-    python -m sb3_icopro.benchmark --mode full --ray-address auto      # on a Ray cluster (pip install ray)
+    python -m sb3_icopro.benchmark --mode full --ray-address auto      # on a Ray cluster (pip install -e ".[cluster]")
+    python -m sb3_icopro.benchmark --mode quick --ray-address local --jobs 2  # a one-machine Ray instance, 2 CPUs
     python -m sb3_icopro.benchmark --mode full --tasks pong --commands # the python -m sb3_icopro.train command of each run
 
 Finished runs found in the CSV are skipped, so an interrupted benchmark resumes where it stopped; rows of a run that
@@ -253,14 +254,7 @@ def append_rows(path: pathlib.Path, rows: list[dict[str, Any]]) -> None:
 def execute(specs: list[RunSpec], jobs: int, ray_address: str | None) -> Iterator[list[dict[str, Any]]]:
     """Run the specs in parallel: local processes (one fresh process per run), or Ray tasks on a cluster."""
     if ray_address:
-        import ray
-
-        ray.init(address=ray_address)
-        remote = ray.remote(num_cpus=1)(run_one)
-        pending = [remote.remote(spec) for spec in specs]
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            yield ray.get(ready[0])
+        yield from execute_on_ray(specs, jobs, ray_address)
         return
     if jobs == 1:
         for spec in specs:
@@ -270,6 +264,30 @@ def execute(specs: list[RunSpec], jobs: int, ray_address: str | None) -> Iterato
         futures = [pool.submit(run_one, spec) for spec in specs]
         for future in as_completed(futures):
             yield future.result()
+
+
+def execute_on_ray(specs: list[RunSpec], jobs: int, address: str) -> Iterator[list[dict[str, Any]]]:
+    """Run the specs as Ray tasks, one CPU each, each in a fresh worker process as in the process pool.
+
+    :param address: a running cluster's (``auto``, ``ray://host:10001``), or ``local`` for a one-machine instance
+        started here with ``jobs`` CPUs and no dashboard. Ray is shut down once the runs are done.
+    """
+    if not specs:
+        return  # every run finished: no instance to start or cluster to join
+    import ray
+
+    if address == "local":  # --jobs CPUs, where Ray would take every core
+        ray.init(address="local", num_cpus=jobs, include_dashboard=False)
+    else:  # a running cluster keeps its own resources
+        ray.init(address=address)
+    try:
+        remote = ray.remote(num_cpus=1, max_calls=1)(run_one)
+        pending = [remote.remote(spec) for spec in specs]
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(ready[0])
+    finally:
+        ray.shutdown()
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -288,7 +306,11 @@ def main(argv: list[str] | None = None) -> None:
         help="folder for each run's SB3 CSV logs (default: <out's folder>/logs/<out's stem>/); diagnostics are read from them",
     )
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="parallel runs on this machine")
-    parser.add_argument("--ray-address", default=None, help="run on a Ray cluster: ray.init(address=...)")
+    parser.add_argument(
+        "--ray-address",
+        default=None,
+        help="run on a Ray cluster: ray.init(address=...); 'local' starts a one-machine instance with --jobs CPUs",
+    )
     parser.add_argument(
         "--commands",
         action="store_true",
