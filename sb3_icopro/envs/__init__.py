@@ -20,6 +20,7 @@ from sb3_icopro.envs.proxy import (
     zero_reward,
 )
 from sb3_icopro.envs.registration import ENV_IDS, register_envs
+from sb3_icopro.envs.vec_env import importable_id, make_vec_env
 
 register_envs()
 
@@ -35,12 +36,14 @@ __all__ = [
     "LinearReward",
     "ProxyRewardWrapper",
     "TrueRewardMonitor",
+    "importable_id",
     "make_atari_env",
     "make_atari_vec_env",
     "make_cartpole_zero_proxy",
     "make_highway_continuous_env",
     "make_highway_env",
     "make_pendulum_spin_proxy",
+    "make_vec_env",
     "register_envs",
     "sign_reward",
     "spin_reward",
