@@ -9,6 +9,10 @@ from collections.abc import Sequence
 from sb3_icopro import __version__
 
 VERSION_FLAG = "--version"
+NUM_THREADS_FLAG = "--num-threads"
+DEFAULT_NUM_THREADS = 1
+"""torch's intra-op threads when the command line sets none: the package's networks are small, and with another
+job on the cores torch's default (one thread a core) made a CartPole run 10x slower (docs/zoo.md, "Threads")."""
 
 
 def version_text() -> str:
@@ -33,3 +37,18 @@ def zoo_script_argv(argv: Sequence[str] | None) -> list[str]:
         print(version_text())
         sys.exit(0)
     return arguments
+
+
+def flag_given(arguments: Sequence[str], flag: str) -> bool:
+    """Whether ``arguments`` (without the program name) set ``flag``, also as ``flag=value`` or as one of the
+    abbreviations argparse accepts (``--num-th 2``)."""
+    names = (argument.split("=", 1)[0] for argument in arguments if argument.startswith("--"))
+    return any(len(name) > 2 and flag.startswith(name) and name[:4] == flag[:4] for name in names)
+
+
+def with_default_threads(arguments: list[str]) -> list[str]:
+    """``sys.argv`` for a wrapped rl-zoo3 script, with ``--num-threads`` :data:`DEFAULT_NUM_THREADS` added when it
+    sets none (``--num-threads -1`` keeps torch's default)."""
+    if flag_given(arguments[1:], NUM_THREADS_FLAG):
+        return arguments
+    return [*arguments, NUM_THREADS_FLAG, str(DEFAULT_NUM_THREADS)]

@@ -2,6 +2,8 @@
 
 CartPole with an uninformative proxy reward (always 0): the agent can only learn from the corrections of a
 simulated labeler (a scripted controller). Plain DQN on the same proxy reward is run beside it for comparison.
+torch uses one thread unless ``--num-threads`` says otherwise: the networks are small, and on a machine shared with
+other jobs torch's default (a thread a core) makes them several times slower.
 """
 
 from __future__ import annotations
@@ -11,12 +13,13 @@ import time
 
 import gymnasium as gym
 import numpy as np
+import torch as th
 from stable_baselines3 import DQN
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 
 from sb3_icopro import ICoPro, OracleLabeler
-from sb3_icopro.cli import add_version_flag
+from sb3_icopro.cli import DEFAULT_NUM_THREADS, add_version_flag
 from sb3_icopro.envs import ProxyRewardWrapper, zero_reward
 from sb3_icopro.experts import CartPoleExpert
 
@@ -43,7 +46,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--no-baseline", action="store_true", help="skip the DQN-on-proxy comparison")
+    parser.add_argument(
+        "--num-threads", type=int, default=DEFAULT_NUM_THREADS, help="torch's intra-op threads (-1: torch's default)"
+    )
     args = parser.parse_args(argv)
+    if args.num_threads > 0:
+        th.set_num_threads(args.num_threads)
 
     expert = CartPoleExpert()
     model = ICoPro(
@@ -57,6 +65,7 @@ def main(argv: list[str] | None = None) -> None:
         n_steps=5,
         seed=args.seed,
     )
+    print(f"ICoPro on {ENV_ID} with proxy reward 0, {args.timesteps} env steps:")
     start = time.time()
     model.learn(args.timesteps, progress_bar=True)
     seconds = time.time() - start
@@ -72,7 +81,8 @@ def main(argv: list[str] | None = None) -> None:
     print(f"Labeler (scripted CartPole controller) as a policy: true return {expert_mean:.1f}")
     if not args.no_baseline:
         dqn = DQN("MlpPolicy", make_proxy_env(), learning_starts=500, seed=args.seed)
-        dqn.learn(args.timesteps)
+        print(f"DQN on the same proxy reward, no labels, {args.timesteps} env steps:")
+        dqn.learn(args.timesteps, progress_bar=True)
         dqn_mean, dqn_std = true_return(dqn, args.eval_episodes, args.seed)
         print(f"DQN on the same proxy reward, no labels: true return {dqn_mean:.1f} +- {dqn_std:.1f}")
     agreement = np.mean(

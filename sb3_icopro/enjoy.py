@@ -2,12 +2,13 @@
 
     python -m sb3_icopro.enjoy --algo icopro --env sb3_icopro/CartPoleZeroProxy-v1 -f logs --no-render -n 2000
 
-Every rl-zoo3 ``enjoy`` flag works, and ``--version`` prints this package's version. Three differences from rl-zoo3's own run:
+Every rl-zoo3 ``enjoy`` flag works, and ``--version`` prints this package's version. Four differences from rl-zoo3's own run:
 
 - models are loaded only to act (:func:`~sb3_icopro.zoo.algos.load_for_acting`): no replay or labeled buffer is
   allocated and no label is read;
 - the env is wrapped with the config's ``eval_env_wrapper`` when it has one, else its ``env_wrapper``;
-- the true return of each episode is printed beside rl-zoo3's (proxy) episode reward, with the mean at the end.
+- the true return of each episode is printed beside rl-zoo3's (proxy) episode reward, with the mean at the end;
+- torch uses one thread unless ``--num-threads`` is given (as in :mod:`sb3_icopro.train`).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
 
 import sb3_icopro.envs  # noqa: F401  (registers the sb3_icopro/... ids)
-from sb3_icopro.cli import zoo_script_argv
+from sb3_icopro.cli import with_default_threads, zoo_script_argv
 from sb3_icopro.envs.proxy import TRUE_EPISODE_RETURN_KEY
 from sb3_icopro.zoo.algos import ALGOS, acting_class, register_algos
 from sb3_icopro.zoo.experiment import EVAL_ENV_WRAPPER_KEY, replaced
@@ -97,7 +98,7 @@ def _test_env_with_true_returns(*args: Any, **kwargs: Any) -> VecEnv:
 
 def main(argv: list[str] | None = None) -> None:
     """Run rl-zoo3's enjoy on ``argv`` (default: the command line)."""
-    arguments = zoo_script_argv(argv)
+    arguments = with_default_threads(zoo_script_argv(argv))
     enjoy = _import_rl_zoo3_enjoy()
     register_algos({name: acting_class(algo_class) for name, algo_class in ALGOS.items()})
     with (

@@ -23,6 +23,7 @@ What it adds:
 from __future__ import annotations
 
 import contextlib
+import math
 from collections import OrderedDict
 from collections.abc import Callable, Iterator, MutableMapping
 from typing import Any
@@ -46,6 +47,10 @@ from sb3_icopro.zoo.optimize import SAMPLERS, TrueRewardTrialEvalCallback, fitte
 from sb3_icopro.zoo.specs import build_from_spec
 
 EVAL_ENV_WRAPPER_KEY = "eval_env_wrapper"
+
+
+class MissingLabelerError(ValueError):
+    """A run that queries labels was configured without a labeler (``sb3_icopro.train`` prints it on one line)."""
 
 
 @contextlib.contextmanager
@@ -82,14 +87,45 @@ def build_callback_specs(callbacks: Any) -> Any:
     return built if isinstance(callbacks, list) else built[0]
 
 
+def run_length(n_timesteps: int, steps_per_iteration: int | None) -> int:
+    """The env steps a run of ``n_timesteps`` takes: whole iterations where it has them (one is never cut short)."""
+    if not steps_per_iteration or steps_per_iteration <= 0:
+        return n_timesteps
+    return max(math.ceil(n_timesteps / steps_per_iteration), 1) * steps_per_iteration
+
+
+def run_plan(model: BaseAlgorithm, n_timesteps: int) -> str | None:
+    """One line saying what a run of ``n_timesteps`` env steps of an iterating algorithm (one with
+    ``steps_per_iteration``) will do, printed before it starts: an iteration is never cut short, and its finetune and
+    propagation phases print nothing until it ends. ``None`` for other algorithms."""
+    steps = getattr(model, "steps_per_iteration", None)
+    if not isinstance(steps, int) or steps <= 0:
+        return None
+    length = run_length(n_timesteps, steps)
+    queries = getattr(model, "queries_per_iteration", 0)
+    plan = (
+        f"{type(model).__name__}: {length // steps} iteration(s) of {steps} env steps, {length} in all"
+        f"{f' (-n {n_timesteps} rounded up to whole iterations)' if length != n_timesteps else ''}; "
+        f"each collects its steps, queries {queries} segments, then trains (finetune, propagation), and the logs "
+        "come at its end"
+    )
+    return plan
+
+
 class ICoProExperimentManager(ExperimentManager):
     """rl-zoo3's ExperimentManager with spec building, evaluation wrappers and true-reward logging.
 
-    Takes ExperimentManager's arguments.
+    Takes ExperimentManager's arguments, and:
+
+    :param evaluate_short_runs: whether a run shorter than the evaluation interval (rl-zoo3's ``--eval-freq``,
+        25000 steps unless given) is evaluated once at its end instead of never (``sb3_icopro.train`` sets it when the
+        command line gives no ``--eval-freq``), so that it logs ``eval/mean_true_reward``
     """
 
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
+    def __init__(self, *args: Any, evaluate_short_runs: bool = False, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
+        self.evaluate_short_runs = evaluate_short_runs
+        self.steps_per_iteration: int | None = None  # the config's, read with the hyperparameters
         if self.algo in ALGOS and self.algo not in rl_zoo3.utils.ALGOS:
             register_algos()
         if kwargs.get("config") is None and self.algo in ALGOS:
@@ -125,6 +161,7 @@ class ICoProExperimentManager(ExperimentManager):
         # Specs anywhere in a hyperparameter are built, e.g. policy_kwargs: {features_extractor_class: {class: ...}}.
         model_kwargs = {key: build_from_spec(value) for key, value in model_kwargs.items()}
         self._check_labeler(model_kwargs, callbacks)
+        self.steps_per_iteration = model_kwargs.get("steps_per_iteration")
         self.eval_env_wrapper = get_wrapper_class({"env_wrapper": eval_wrapper}) if eval_wrapper is not None else None
         return model_kwargs, env_wrapper, callbacks, vec_env_wrapper
 
@@ -133,7 +170,7 @@ class ICoProExperimentManager(ExperimentManager):
         queries = model_kwargs.get("queries_per_iteration", 1)
         given = model_kwargs.get("labeler") is not None or any(isinstance(c, LabelerCallback) for c in callbacks)
         if self.algo in ALGOS and queries != 0 and not given:
-            raise ValueError(
+            raise MissingLabelerError(
                 f"{self.algo} on {self.env_name.gym_id} has no labeler: give one in the config "
                 "(labeler: {class: ..., kwargs: ...}), on the command line "
                 '(-params \'labeler:{"class": "sb3_icopro.labelers.OracleLabeler", "method": "from_checkpoint", '
@@ -148,6 +185,9 @@ class ICoProExperimentManager(ExperimentManager):
 
     def learn(self, model: BaseAlgorithm) -> None:
         """rl-zoo3's training; then the labeler is closed if it holds resources (the web labeler's server)."""
+        plan = run_plan(model, int(self.n_timesteps))
+        if plan is not None and self.verbose > 0:
+            print(plan, flush=True)
         try:
             super().learn(model)
         finally:
@@ -165,6 +205,10 @@ class ICoProExperimentManager(ExperimentManager):
             super().hyperparameters_optimization()
 
     def create_callbacks(self) -> None:
+        length = run_length(int(self.n_timesteps), self.steps_per_iteration)
+        if self.evaluate_short_runs and 0 < length < self.eval_freq:
+            # rl-zoo3 divides it by n_envs next; the run's last step is then at least this far.
+            self.eval_freq = length
         # rl-zoo3 builds its EvalCallback in this method: have it build ours.
         with replaced(rl_zoo3.exp_manager, "EvalCallback", TrueRewardEvalCallback):
             super().create_callbacks()
