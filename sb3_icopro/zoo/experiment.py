@@ -16,6 +16,9 @@ What it adds:
   ``rollout/ep_true_rew_mean`` (:class:`~sb3_icopro.callbacks.TrueRewardLoggerCallback`);
 - ``-optimize`` samples with :mod:`sb3_icopro.zoo.optimize`'s samplers for these algorithms, fitted to the run
   (labeled buffer size, the config's other ``policy_kwargs``);
+- before training, :func:`run_plan`'s line says how many whole iterations the run takes; with
+  ``evaluate_short_runs``, a run shorter than the evaluation interval is evaluated once, at its end; a run that
+  queries without a labeler stops at set-up with :class:`MissingLabelerError`;
 - without ``-conf``, an algorithm of :data:`~sb3_icopro.zoo.algos.ALGOS` reads ``<algo>.yml`` of the package's
   zoo configs (:data:`sb3_icopro.configs.CONFIG_DIR`: the repository's ``zoo_configs/``, packaged in the wheel).
 """
@@ -103,13 +106,12 @@ def run_plan(model: BaseAlgorithm, n_timesteps: int) -> str | None:
         return None
     length = run_length(n_timesteps, steps)
     queries = getattr(model, "queries_per_iteration", 0)
-    plan = (
+    return (
         f"{type(model).__name__}: {length // steps} iteration(s) of {steps} env steps, {length} in all"
         f"{f' (-n {n_timesteps} rounded up to whole iterations)' if length != n_timesteps else ''}; "
         f"each collects its steps, queries {queries} segments, then trains (finetune, propagation), and the logs "
         "come at its end"
     )
-    return plan
 
 
 class ICoProExperimentManager(ExperimentManager):
