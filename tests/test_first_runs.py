@@ -14,6 +14,7 @@ import pytest
 import torch as th
 
 import sb3_icopro.demo
+import sb3_icopro.enjoy
 import sb3_icopro.train
 from sb3_icopro import ICoPro
 from sb3_icopro.cli import flag_given, with_default_threads
@@ -92,6 +93,24 @@ def test_a_config_without_a_labeler_ends_with_one_line(tmp_path, torch_threads):
     message = stopped.value.code
     assert isinstance(message, str) and "\n" not in message  # Python prints it to stderr and exits with 1
     assert message.startswith("error: icopro on sb3_icopro/CartPoleZeroProxy-v1 has no labeler")
+
+
+@pytest.mark.parametrize(("flags", "threads"), [([], 1), (["--num-threads", "2"], 2)])
+def test_enjoy_uses_one_thread_unless_told(monkeypatch, tmp_path, torch_threads, flags, threads):
+    run = tmp_path / "icopro" / "sb3_icopro-CartPoleZeroProxy-v1_1"
+    run.mkdir(parents=True)
+    (run / "sb3_icopro-CartPoleZeroProxy-v1.zip").touch()  # rl-zoo3 only checks that the model is there
+    seen: list[int] = []
+
+    def stand_in(*args: Any, **kwargs: Any) -> None:
+        seen.append(th.get_num_threads())
+        raise Stop
+
+    monkeypatch.setattr(sb3_icopro.enjoy, "_saved_hyperparams_for_eval", stand_in)
+    th.set_num_threads(3)
+    with pytest.raises(Stop):
+        sb3_icopro.enjoy.main([*TRAIN, "-f", str(tmp_path), "--no-render", *flags])
+    assert seen == [threads]
 
 
 def test_demo_uses_one_thread_unless_told(monkeypatch, torch_threads):
