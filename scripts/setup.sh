@@ -36,7 +36,8 @@ echo "torch==${TORCH_VERSION}" > .venv/torch-constraint.txt
 echo "setup.sh: installing sb3-icopro and its extras (a few minutes on a fresh machine)"
 pip_install -c .venv/torch-constraint.txt -e ".[envs,zoo,web,bench,cluster,tests,docs]"
 # The web labeler's browser test drives Debian's Chromium through Playwright (Playwright downloads no browser).
-if ! command -v chromium >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
+# SETUP_SKIP_BROWSER=1 leaves it out (the browser test is then skipped).
+if [ "${SETUP_SKIP_BROWSER:-0}" != 1 ] && ! command -v chromium >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
   echo "setup.sh: installing Debian's chromium for the browser test"
   (apt-get update -qq && apt-get install -y -qq chromium >/dev/null) || echo "chromium could not be installed: the browser test will be skipped"
 fi
