@@ -11,8 +11,8 @@ from sb3_icopro import __version__
 VERSION_FLAG = "--version"
 NUM_THREADS_FLAG = "--num-threads"
 DEFAULT_NUM_THREADS = 1
-"""torch's intra-op threads when the command line sets none: the package's networks are small, and with another
-job on the cores torch's default (one thread a core) made a CartPole run 10x slower (docs/zoo.md, "Threads")."""
+"""torch's intra-op threads when the command line sets none: the package's networks are small, so one thread is
+faster than torch's default of one a core, most of all when other jobs share the cores (measured in README.md)."""
 
 
 def version_text() -> str:
