@@ -3,6 +3,14 @@
     python benchmarks/cost.py --task cartpole-zero --out benchmarks/results/cost_cartpole-zero.json
     python benchmarks/cost.py --task pong --iterations 3 --out benchmarks/results/cost_pong.json
     python benchmarks/cost.py --task pong --iterations 2 --compare-buffers --out benchmarks/results/cost_pong_buffers.json
+    python benchmarks/cost.py --task freeway --whole-run --out benchmarks/results/cost_whole_run_freeway.json
+    python benchmarks/cost.py --task freeway --whole-run --algos dqn icopro-ft-reference   # the reference finetune
+
+``--whole-run`` trains each of ``--algos`` (default: ``dqn`` and ``icopro``, any name the benchmark knows) as the
+benchmark does (the task's zoo entries, the expert labeler and label budget of the tables, seed 0), for the task's
+whole run (its ``n_timesteps``), without evaluations, one after the other in fresh processes; it reports each run's
+wall time per env step and its split (collection; query, finetune, target sync and propagation, or DQN's train),
+gradient steps, finetune share and peak memory, and the ratio of each to the first algorithm's.
 
 The task's own ICoPro settings are used (its entry in zoo_configs/icopro.yml, see sb3_icopro/benchmark/tasks.py), with a fixed
 number of propagation gradient steps. Both are measured by this one command, one after the other, each in a fresh
@@ -37,6 +45,8 @@ from stable_baselines3.common.buffers import NStepReplayBuffer
 
 from sb3_icopro import ICoPro, OracleLabeler
 from sb3_icopro.benchmark.reports import commit_hash, write_report
+from sb3_icopro.benchmark.run import ALGORITHMS, model_arguments
+from sb3_icopro.benchmark.spec import RunSpec
 from sb3_icopro.benchmark.tasks import ALGOS, TASKS, algo_kwargs, policy_of
 from sb3_icopro.common.frame_buffer import FrameStackReplayBuffer
 
@@ -142,6 +152,68 @@ def measure(
     }
 
 
+def measure_whole_run(algo: str, task_name: str, seed: int) -> dict[str, Any]:
+    """Train ``algo`` on ``task_name`` for its whole run, as the benchmark does (its ``full`` mode, the expert labeler),
+    without evaluations, and time each phase."""
+    th.set_num_threads(1)  # as the benchmark runs
+    task = TASKS[task_name]
+    budget = task.entry(ALGOS["icopro"].config).get("max_labels")
+    spec = RunSpec(task=task_name, algo=algo, labeler="expert", budget=budget, seed=seed, mode="full")
+    env = task.make_env(seed, True)
+    cls, policy, kwargs = model_arguments(spec, env.action_space)
+    model: Any = cls(policy, env, **kwargs)
+    seconds: dict[str, float] = defaultdict(float)
+    cpu_seconds: dict[str, float] = defaultdict(float)
+    timed(model, PHASES if hasattr(model, "finetune_phase") else ("train",), seconds, cpu_seconds)
+    start, cpu_start = time.perf_counter(), time.process_time()
+    model.learn(task.timesteps["full"])
+    total, cpu_total = time.perf_counter() - start, time.process_time() - cpu_start
+    finetune = getattr(model, "n_finetune_updates", 0)
+    return {
+        "algo": algo,
+        "features_extractor": type(model.policy.features_extractor).__name__
+        if hasattr(model.policy, "features_extractor")
+        else type(model.q_net.features_extractor).__name__,
+        "env_steps": model.num_timesteps,
+        "gradient_steps": model._n_updates + finetune,
+        "finetune_gradient_steps": finetune,
+        "finetune_share_of_gradient_steps": round(finetune / max(model._n_updates + finetune, 1), 3),
+        "labels": len(model.labeled_buffer) if hasattr(model, "labeled_buffer") else 0,
+        "total_seconds": round(total, 2),
+        "phase_seconds": {"collection": round(total - sum(seconds.values()), 2)}
+        | {name: round(value, 2) for name, value in seconds.items()},
+        "phase_shares": {"collection": round(1 - sum(seconds.values()) / total, 3)}
+        | {name: round(value / total, 3) for name, value in seconds.items()},
+        "seconds_per_env_step": total / model.num_timesteps,
+        # CPU time of the process: what the run costs, whatever else the machine runs meanwhile.
+        "cpu_seconds_per_env_step": cpu_total / model.num_timesteps,
+        "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+    }
+
+
+def whole_run_report(task: str, algos: list[str], seed: int) -> dict[str, Any]:
+    """:func:`measure_whole_run` of each of ``algos``, each in a fresh process, and the ratios to the first."""
+    runs = []
+    for algo in algos:
+        with ProcessPoolExecutor(max_workers=1, mp_context=get_context("spawn")) as pool:
+            runs.append(pool.submit(measure_whole_run, algo, task, seed).result())
+    first = runs[0]
+    return {
+        "task": task,
+        "commit": commit_hash(),
+        "machine": f"{platform.processor() or platform.machine()}, 1 torch thread",
+        "whole_run": True,
+        "runs": runs,
+        f"ratio_over_{first['algo']}": {
+            run["algo"]: {
+                key: round(run[key] / first[key], 2)
+                for key in ("seconds_per_env_step", "cpu_seconds_per_env_step", "peak_rss_mb")
+            }
+            for run in runs[1:]
+        },
+    }
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument(
@@ -163,8 +235,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--torch-threads", type=int, default=None, help="torch threads of each run (1: CPU times free of threads spinning)"
     )
+    parser.add_argument("--whole-run", action="store_true", help="each of --algos for the task's whole run (see above)")
+    parser.add_argument("--algos", nargs="+", choices=sorted(ALGORITHMS), default=["dqn", "icopro"])
     parser.add_argument("--out", type=pathlib.Path, default=None)
     args = parser.parse_args(argv)
+    if args.whole_run:
+        write_report(whole_run_report(args.task, args.algos, args.seed), args.out)
+        return
     runs = (
         [("icopro", "sb3"), ("icopro", "frames")] * args.repeats
         if args.compare_buffers

@@ -20,7 +20,10 @@ from sb3_icopro.labelers import Correction, InvalidCorrectionError
 PHASE_KEYS = {
     "train/finetune_loss",
     "train/finetune_accuracy",
-    "train/finetune_epochs",
+    "train/finetune_passes",
+    "train/finetune_updates",
+    "train/finetune_new_labels",
+    "train/finetune_seconds",
     "train/td_loss",
     "train/td_n_step_loss",
     "train/label_margin_loss",

@@ -43,6 +43,22 @@ DISCRETE_VARIANTS: dict[str, Algo] = {
     },
     # Corrections get half the label losses' weight, however many "all good" labels there are.
     "icopro-balanced": Algo(ICoPro, "icopro", {"correction_share": 0.5}),
+    # The finetune phase as the paper's code runs it (epochs over every label until 98% or the epoch cap), and the
+    # candidates measured against it (docs/icopro.md, "The finetune phase's cost").
+    "icopro-ft-reference": Algo(ICoPro, "icopro", {"finetune_schedule": "reference"}),
+    "icopro-ft-patience": Algo(ICoPro, "icopro", {"finetune_schedule": "reference", "finetune_patience": 5}),
+    "icopro-ft-3-passes": Algo(ICoPro, "icopro", {"finetune_max_passes": 3}),
+    "icopro-ft-100-passes": Algo(ICoPro, "icopro", {"finetune_max_passes": 100}),
+    "icopro-ft-20-passes-lr-1e-3": Algo(ICoPro, "icopro", {"finetune_max_passes": 20, "finetune_learning_rate": 1e-3}),
+    "icopro-ft-100-passes-lr-1e-3": Algo(ICoPro, "icopro", {"finetune_max_passes": 100, "finetune_learning_rate": 1e-3}),
+    "icopro-ft-10-passes-lr-1e-3": Algo(ICoPro, "icopro", {"finetune_max_passes": 10, "finetune_learning_rate": 1e-3}),
+    "icopro-ft-20-passes-lr-1e-3-patience-3": Algo(
+        ICoPro, "icopro", {"finetune_max_passes": 20, "finetune_learning_rate": 1e-3, "finetune_patience": 3}
+    ),
+    "icopro-ft-reference-lr-1e-3": Algo(ICoPro, "icopro", {"finetune_schedule": "reference", "finetune_learning_rate": 1e-3}),
+    "icopro-balanced-ft-reference": Algo(
+        ICoPro, "icopro", {"correction_share": 0.5, "finetune_schedule": "reference"}
+    ),
     # The task's settings, its queries chosen by a selector's score (and a uniform share).
     **{
         f"icopro-{name.replace('_', '-')}": Algo(ICoPro, "icopro", {"query_selection": f"{name}+uniform"})

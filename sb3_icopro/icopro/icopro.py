@@ -31,10 +31,20 @@ class ICoPro(FinetunePhase, CorrectiveDQN):
     :param policy: the policy model (``MlpPolicy``, ``CnnPolicy``, ``MultiInputPolicy``)
     :param env: the environment; its reward is the proxy reward the agent sees
     :param use_finetune: run the finetune phase (False: the "without finetune" ablation)
-    :param finetune_target_accuracy: the finetune phase stops once training accuracy on the labels reaches this
-        (reference 0.98)
-    :param finetune_max_epochs: ... or after this many epochs over the labels (reference 6000)
-    :param finetune_learning_rate: Adam learning rate of the finetune phase, state reset each phase (ref. 1e-4)
+    :param finetune_target_accuracy: the finetune phase stops after the pass whose training accuracy on its labels
+        reaches this (reference 0.98)
+    :param finetune_max_epochs: with the ``"reference"`` schedule, the most epochs over every label (reference 6000)
+    :param finetune_learning_rate: Adam learning rate of the finetune phase, state reset each phase (reference 1e-4;
+        1e-3 with the incremental schedule, whose few updates must each count)
+    :param finetune_schedule: ``"incremental"`` (default): each minibatch holds new labels (up to
+        ``finetune_new_share`` of it, every new label once a pass) and older labels drawn at random, for at most
+        ``finetune_max_passes`` passes over the new labels; a phase without new labels makes no update.
+        ``"reference"``: the paper's code, epochs over every label (see
+        :mod:`~sb3_icopro.common.corrective.finetune`; docs/icopro.md, "The finetune phase's cost")
+    :param finetune_max_passes: with the ``"incremental"`` schedule, the most passes over the new labels
+    :param finetune_new_share: with the ``"incremental"`` schedule, the share of each minibatch given to new labels
+    :param finetune_patience: stop after this many passes (epochs) without a better training accuracy; None
+        (default, reference): only the accuracy target and the pass cap stop it
     :param label_weight: w_L, weight of the margin loss on labels in the propagation phase (reference 0.5)
     :param pseudo_label_weight: w_T, weight of the margin loss on pseudo-labels (reference 0.5)
     :param use_pseudo_labels: include the pseudo-label term (False: the "without a^TGT" ablation)
@@ -57,7 +67,11 @@ class ICoPro(FinetunePhase, CorrectiveDQN):
         use_finetune: bool = True,
         finetune_target_accuracy: float = 0.98,
         finetune_max_epochs: int = 6000,
-        finetune_learning_rate: float = 1e-4,
+        finetune_learning_rate: float = 1e-3,
+        finetune_schedule: str = "incremental",
+        finetune_max_passes: int = 10,
+        finetune_new_share: float = 0.5,
+        finetune_patience: int | None = None,
         label_weight: float = 0.5,
         pseudo_label_weight: float = 0.5,
         use_pseudo_labels: bool = True,
@@ -73,6 +87,10 @@ class ICoPro(FinetunePhase, CorrectiveDQN):
             finetune_target_accuracy=finetune_target_accuracy,
             finetune_max_epochs=finetune_max_epochs,
             finetune_learning_rate=finetune_learning_rate,
+            finetune_schedule=finetune_schedule,
+            finetune_max_passes=finetune_max_passes,
+            finetune_new_share=finetune_new_share,
+            finetune_patience=finetune_patience,
             label_weight=label_weight,
             pseudo_label_weight=pseudo_label_weight,
             use_pseudo_labels=use_pseudo_labels,

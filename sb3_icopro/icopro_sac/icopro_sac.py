@@ -49,9 +49,14 @@ class ICoProSAC(FinetunePhase, CorrectiveActorCritic, SAC):
     :param use_finetune: run the finetune phase (False: the "without finetune" ablation)
     :param finetune_target_accuracy: the finetune phase stops once this (weighted) share of the labels is fitted:
         the actor's deterministic action lies within ``label_tolerance`` of the label (ICoPro's reference 0.98)
-    :param finetune_max_epochs: ... or after this many epochs over the labels. Lower than ICoPro's 6000: a
+    :param finetune_max_epochs: with the ``"reference"`` schedule, the most epochs over every label. Lower than ICoPro's 6000: a
         regression to labels that contradict each other (a noisy labeler) may never reach the target accuracy
     :param finetune_learning_rate: Adam learning rate of the finetune phase, state reset each phase (SAC's 3e-4)
+    :param finetune_schedule: ``"incremental"`` (default) or ``"reference"``, as ICoPro's
+        (:class:`~sb3_icopro.icopro.ICoPro`)
+    :param finetune_max_passes: with the ``"incremental"`` schedule, the most passes over the new labels
+    :param finetune_new_share: with the ``"incremental"`` schedule, the share of each minibatch given to new labels
+    :param finetune_patience: stop after this many passes (epochs) without a better training accuracy (None: never)
     :param label_weight: w_L, weight of the label terms (actor and critic) in the propagation phase (ICoPro's 0.5)
     :param pseudo_label_weight: w_T, weight of the pseudo-label terms (ICoPro's 0.5)
     :param use_pseudo_labels: include the pseudo-label terms (False: the "without a^TGT" ablation)
@@ -90,6 +95,10 @@ class ICoProSAC(FinetunePhase, CorrectiveActorCritic, SAC):
         finetune_target_accuracy: float = 0.98,
         finetune_max_epochs: int = 1000,
         finetune_learning_rate: float = 3e-4,
+        finetune_schedule: str = "incremental",
+        finetune_max_passes: int = 10,
+        finetune_new_share: float = 0.5,
+        finetune_patience: int | None = None,
         label_weight: float = 0.5,
         pseudo_label_weight: float = 0.5,
         use_pseudo_labels: bool = True,
@@ -187,6 +196,10 @@ class ICoProSAC(FinetunePhase, CorrectiveActorCritic, SAC):
             finetune_target_accuracy=finetune_target_accuracy,
             finetune_max_epochs=finetune_max_epochs,
             finetune_learning_rate=finetune_learning_rate,
+            finetune_schedule=finetune_schedule,
+            finetune_max_passes=finetune_max_passes,
+            finetune_new_share=finetune_new_share,
+            finetune_patience=finetune_patience,
             label_weight=label_weight,
             pseudo_label_weight=pseudo_label_weight,
             use_pseudo_labels=use_pseudo_labels,
