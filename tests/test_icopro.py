@@ -57,7 +57,7 @@ def test_learn_runs_every_phase_and_logs_it(recording_logger):
 @pytest.mark.parametrize(
     ("flags", "absent"),
     [
-        ({"use_finetune": False}, {"train/finetune_loss", "train/finetune_accuracy", "train/finetune_epochs"}),
+        ({"use_finetune": False}, {"train/finetune_loss", "train/finetune_accuracy", "train/finetune_passes"}),
         ({"use_pseudo_labels": False}, {"train/pseudo_label_margin_loss"}),
         ({"use_td": False}, {"train/td_loss", "train/td_n_step_loss"}),
         ({"n_steps": 1}, {"train/td_n_step_loss"}),
@@ -122,7 +122,9 @@ def test_wrong_number_of_answers_is_rejected():
 
 def test_finetune_reaches_the_target_accuracy(recording_logger):
     logger, writer = recording_logger
-    model = make_model(queries_per_iteration=0, finetune_max_epochs=3000, finetune_learning_rate=1e-3)
+    model = make_model(
+        queries_per_iteration=0, finetune_schedule="reference", finetune_max_epochs=3000, finetune_learning_rate=1e-3
+    )
     model.set_logger(logger)
     rng = np.random.default_rng(0)
     obs = rng.uniform(-1, 1, (300, 4)).astype(np.float32)
@@ -150,6 +152,7 @@ def test_correction_share_makes_finetune_fit_corrections_among_many_all_good_lab
     for share in (None, 0.5):
         model = make_model(
             queries_per_iteration=0,
+            finetune_schedule="reference",
             finetune_max_epochs=2000,
             finetune_learning_rate=1e-3,
             finetune_target_accuracy=0.9,

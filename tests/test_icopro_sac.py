@@ -175,7 +175,7 @@ def test_icopro_sac_runs_every_phase_and_logs_it(recording_logger):
     assert np.allclose(labels.actions[: len(labels)][first, 0], best_action(observed))
     for key in [
         "train/finetune_accuracy",
-        "train/finetune_epochs",
+        "train/finetune_passes",
         "train/critic_loss",
         "train/actor_loss",
         "train/label_margin_loss",
@@ -209,7 +209,9 @@ def test_labels_only_and_ablations_change_what_is_computed(recording_logger):
 
 def test_finetune_phase_fits_the_labels(recording_logger):
     logger, writer = recording_logger
-    model = small_sac(queries_per_iteration=0, finetune_max_epochs=2000, finetune_learning_rate=1e-3)
+    model = small_sac(
+        queries_per_iteration=0, finetune_schedule="reference", finetune_max_epochs=2000, finetune_learning_rate=1e-3
+    )
     model.set_logger(logger)
     xs = np.linspace(-1, 1, 20, dtype=np.float32)[:, None]
     model.labeled_buffer.add(xs, best_action(xs), agent_actions=np.zeros_like(xs))

@@ -56,9 +56,7 @@ DISCRETE_VARIANTS: dict[str, Algo] = {
         ICoPro, "icopro", {"finetune_max_passes": 20, "finetune_learning_rate": 1e-3, "finetune_patience": 3}
     ),
     "icopro-ft-reference-lr-1e-3": Algo(ICoPro, "icopro", {"finetune_schedule": "reference", "finetune_learning_rate": 1e-3}),
-    "icopro-balanced-ft-reference": Algo(
-        ICoPro, "icopro", {"correction_share": 0.5, "finetune_schedule": "reference"}
-    ),
+    "icopro-balanced-ft-reference": Algo(ICoPro, "icopro", {"correction_share": 0.5, "finetune_schedule": "reference"}),
     # The task's settings, its queries chosen by a selector's score (and a uniform share).
     **{
         f"icopro-{name.replace('_', '-')}": Algo(ICoPro, "icopro", {"query_selection": f"{name}+uniform"})
