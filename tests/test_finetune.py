@@ -59,14 +59,14 @@ def test_reference_schedule_makes_the_same_updates_as_before():
     obs, labels = separable_labels(200)
     models = [make_model(finetune_schedule="reference", finetune_max_epochs=10) for _ in range(2)]
     epochs = []
-    for model, run in zip(models, (lambda m: m.finetune_phase(), old_finetune_phase)):
+    for model, run in zip(models, (lambda m: m.finetune_phase(), old_finetune_phase), strict=True):
         model.labeled_buffer.add(obs, labels)
         np.random.seed(3)
         th.manual_seed(3)
         epochs.append(run(model))
     reference, old = models
     assert reference.n_finetune_updates == epochs[1] * 7  # 200 labels: 7 batches of 32 an epoch
-    for new_param, old_param in zip(reference.q_net.parameters(), old.q_net.parameters()):
+    for new_param, old_param in zip(reference.q_net.parameters(), old.q_net.parameters(), strict=True):
         assert th.equal(new_param, old_param)
 
 
@@ -98,11 +98,9 @@ def test_incremental_first_phase_uses_whole_batches_of_new_labels():
     assert sorted(np.concatenate(batches).tolist()) == list(range(70))
 
 
-def test_incremental_makes_no_update_without_new_labels(recording_logger):
-    logger, writer = recording_logger
+def test_incremental_makes_no_update_without_new_labels():
     obs, labels = separable_labels(50)
     model = make_model(finetune_max_passes=5)
-    model.set_logger(logger)
     model.labeled_buffer.add(obs, labels)
     model.finetune_phase()
     updates = model.n_finetune_updates

@@ -49,8 +49,8 @@ class ICoProSAC(FinetunePhase, CorrectiveActorCritic, SAC):
     :param use_finetune: run the finetune phase (False: the "without finetune" ablation)
     :param finetune_target_accuracy: the finetune phase stops once this (weighted) share of the labels is fitted:
         the actor's deterministic action lies within ``label_tolerance`` of the label (ICoPro's reference 0.98)
-    :param finetune_max_epochs: with the ``"reference"`` schedule, the most epochs over every label. Lower than ICoPro's 6000: a
-        regression to labels that contradict each other (a noisy labeler) may never reach the target accuracy
+    :param finetune_max_epochs: with the ``"reference"`` schedule, the most epochs over every label. Lower than
+        ICoPro's 6000: a regression to labels that contradict each other (a noisy labeler) may never reach the target
     :param finetune_learning_rate: Adam learning rate of the finetune phase, state reset each phase (SAC's 3e-4)
     :param finetune_schedule: ``"incremental"`` (default) or ``"reference"``, as ICoPro's
         (:class:`~sb3_icopro.icopro.ICoPro`)
