@@ -43,20 +43,17 @@ DISCRETE_VARIANTS: dict[str, Algo] = {
     },
     # Corrections get half the label losses' weight, however many "all good" labels there are.
     "icopro-balanced": Algo(ICoPro, "icopro", {"correction_share": 0.5}),
-    # The finetune phase as the paper's code runs it (epochs over every label until 98% or the epoch cap), and the
-    # candidates measured against it (docs/icopro.md, "The finetune phase's cost").
-    "icopro-ft-reference": Algo(ICoPro, "icopro", {"finetune_schedule": "reference"}),
-    "icopro-ft-patience": Algo(ICoPro, "icopro", {"finetune_schedule": "reference", "finetune_patience": 5}),
-    "icopro-ft-3-passes": Algo(ICoPro, "icopro", {"finetune_max_passes": 3}),
+    # The finetune phase as the paper's code runs it: epochs over every label until 98% or the epoch cap, at its
+    # learning rate 1e-4 (the default before the incremental schedule; highway-fast-20k's entry had 1e-3), and the
+    # one-change probes against the incremental default (docs/results/cost.md, "The finetune phase").
+    "icopro-ft-reference": Algo(ICoPro, "icopro", {"finetune_schedule": "reference", "finetune_learning_rate": 1e-4}),
+    "icopro-ft-reference-lr-1e-3": Algo(ICoPro, "icopro", {"finetune_schedule": "reference"}),
+    "icopro-ft-patience-3": Algo(ICoPro, "icopro", {"finetune_patience": 3}),
+    "icopro-ft-20-passes": Algo(ICoPro, "icopro", {"finetune_max_passes": 20}),
     "icopro-ft-100-passes": Algo(ICoPro, "icopro", {"finetune_max_passes": 100}),
-    "icopro-ft-20-passes-lr-1e-3": Algo(ICoPro, "icopro", {"finetune_max_passes": 20, "finetune_learning_rate": 1e-3}),
-    "icopro-ft-100-passes-lr-1e-3": Algo(ICoPro, "icopro", {"finetune_max_passes": 100, "finetune_learning_rate": 1e-3}),
-    "icopro-ft-10-passes-lr-1e-3": Algo(ICoPro, "icopro", {"finetune_max_passes": 10, "finetune_learning_rate": 1e-3}),
-    "icopro-ft-20-passes-lr-1e-3-patience-3": Algo(
-        ICoPro, "icopro", {"finetune_max_passes": 20, "finetune_learning_rate": 1e-3, "finetune_patience": 3}
+    "icopro-balanced-ft-reference": Algo(
+        ICoPro, "icopro", {"correction_share": 0.5, "finetune_schedule": "reference", "finetune_learning_rate": 1e-4}
     ),
-    "icopro-ft-reference-lr-1e-3": Algo(ICoPro, "icopro", {"finetune_schedule": "reference", "finetune_learning_rate": 1e-3}),
-    "icopro-balanced-ft-reference": Algo(ICoPro, "icopro", {"correction_share": 0.5, "finetune_schedule": "reference"}),
     # The task's settings, its queries chosen by a selector's score (and a uniform share).
     **{
         f"icopro-{name.replace('_', '-')}": Algo(ICoPro, "icopro", {"query_selection": f"{name}+uniform"})
@@ -66,6 +63,8 @@ DISCRETE_VARIANTS: dict[str, Algo] = {
 
 # Variants of ICoProSAC on the continuous tasks.
 CONTINUOUS_VARIANTS: dict[str, Algo] = {
+    # The finetune phase as the paper's code runs it (epochs over every label), against the incremental default.
+    "icopro-sac-ft-reference": Algo(ICoProSAC, "icopro_sac", {"finetune_schedule": "reference"}, continuous=True),
     # One gradient step per env step in the propagation phase (SAC's own rate) instead of one pass over the recent
     # transitions (ICoPro's reference).
     "icopro-sac-sac-steps": Algo(ICoProSAC, "icopro_sac", {"gradient_steps": 1000}, continuous=True),
