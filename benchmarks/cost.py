@@ -42,8 +42,10 @@ from typing import Any
 import torch as th
 from stable_baselines3 import DQN
 from stable_baselines3.common.buffers import NStepReplayBuffer
+from stable_baselines3.common.logger import configure
 
 from sb3_icopro import ICoPro, OracleLabeler
+from sb3_icopro.benchmark.paths import log_folder
 from sb3_icopro.benchmark.reports import commit_hash, write_report
 from sb3_icopro.benchmark.run import ALGORITHMS, model_arguments
 from sb3_icopro.benchmark.spec import RunSpec
@@ -152,9 +154,10 @@ def measure(
     }
 
 
-def measure_whole_run(algo: str, task_name: str, seed: int) -> dict[str, Any]:
+def measure_whole_run(algo: str, task_name: str, seed: int, log_folder: pathlib.Path | None = None) -> dict[str, Any]:
     """Train ``algo`` on ``task_name`` for its whole run, as the benchmark does (its ``full`` mode, the expert labeler),
-    without evaluations, and time each phase."""
+    without evaluations, and time each phase; with ``log_folder``, SB3's CSV log of the run goes there (one row per
+    iteration: ``train/finetune_updates``, ``train/finetune_seconds``, ``labels/total``, ...)."""
     th.set_num_threads(1)  # as the benchmark runs
     task = TASKS[task_name]
     budget = task.entry(ALGOS["icopro"].config).get("max_labels")
@@ -162,6 +165,8 @@ def measure_whole_run(algo: str, task_name: str, seed: int) -> dict[str, Any]:
     env = task.make_env(seed, True)
     cls, policy, kwargs = model_arguments(spec, env.action_space)
     model: Any = cls(policy, env, **kwargs)
+    if log_folder is not None:
+        model.set_logger(configure(str(log_folder), ["csv"]))
     seconds: dict[str, float] = defaultdict(float)
     cpu_seconds: dict[str, float] = defaultdict(float)
     timed(model, PHASES if hasattr(model, "finetune_phase") else ("train",), seconds, cpu_seconds)
@@ -191,12 +196,14 @@ def measure_whole_run(algo: str, task_name: str, seed: int) -> dict[str, Any]:
     }
 
 
-def whole_run_report(task: str, algos: list[str], seed: int) -> dict[str, Any]:
-    """:func:`measure_whole_run` of each of ``algos``, each in a fresh process, and the ratios to the first."""
+def whole_run_report(task: str, algos: list[str], seed: int, logs: pathlib.Path | None = None) -> dict[str, Any]:
+    """:func:`measure_whole_run` of each of ``algos``, each in a fresh process, and the ratios to the first; each
+    run's CSV log in ``logs/<task>_<algo>/`` when ``logs`` is given."""
     runs = []
     for algo in algos:
+        folder = None if logs is None else logs / f"{task}_{algo}"
         with ProcessPoolExecutor(max_workers=1, mp_context=get_context("spawn")) as pool:
-            runs.append(pool.submit(measure_whole_run, algo, task, seed).result())
+            runs.append(pool.submit(measure_whole_run, algo, task, seed, folder).result())
     first = runs[0]
     return {
         "task": task,
@@ -240,7 +247,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=pathlib.Path, default=None)
     args = parser.parse_args(argv)
     if args.whole_run:
-        write_report(whole_run_report(args.task, args.algos, args.seed), args.out)
+        logs = None if args.out is None else log_folder(args.out)
+        write_report(whole_run_report(args.task, args.algos, args.seed, logs), args.out)
         return
     runs = (
         [("icopro", "sb3"), ("icopro", "frames")] * args.repeats
