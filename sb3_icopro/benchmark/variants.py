@@ -49,7 +49,7 @@ DISCRETE_VARIANTS: dict[str, Algo] = {
     "icopro-ft-reference": Algo(ICoPro, "icopro", {"finetune_schedule": "reference", "finetune_learning_rate": 1e-4}),
     "icopro-ft-reference-lr-1e-3": Algo(ICoPro, "icopro", {"finetune_schedule": "reference"}),
     "icopro-ft-patience-3": Algo(ICoPro, "icopro", {"finetune_patience": 3}),
-    "icopro-ft-20-passes": Algo(ICoPro, "icopro", {"finetune_max_passes": 20}),
+    "icopro-ft-10-passes": Algo(ICoPro, "icopro", {"finetune_max_passes": 10}),
     "icopro-ft-100-passes": Algo(ICoPro, "icopro", {"finetune_max_passes": 100}),
     "icopro-balanced-ft-reference": Algo(
         ICoPro, "icopro", {"correction_share": 0.5, "finetune_schedule": "reference", "finetune_learning_rate": 1e-4}

@@ -69,7 +69,7 @@ class ICoPro(FinetunePhase, CorrectiveDQN):
         finetune_max_epochs: int = 6000,
         finetune_learning_rate: float = 1e-3,
         finetune_schedule: str = "incremental",
-        finetune_max_passes: int = 10,
+        finetune_max_passes: int = 20,
         finetune_new_share: float = 0.5,
         finetune_patience: int | None = None,
         label_weight: float = 0.5,

@@ -96,7 +96,7 @@ class ICoProSAC(FinetunePhase, CorrectiveActorCritic, SAC):
         finetune_max_epochs: int = 1000,
         finetune_learning_rate: float = 3e-4,
         finetune_schedule: str = "incremental",
-        finetune_max_passes: int = 10,
+        finetune_max_passes: int = 20,
         finetune_new_share: float = 0.5,
         finetune_patience: int | None = None,
         label_weight: float = 0.5,
