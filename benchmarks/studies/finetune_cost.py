@@ -1,8 +1,9 @@
 """The finetune phase's cost per iteration against the labels held, per schedule, from runs' SB3 CSV logs.
 
+    L=benchmarks/results/logs/finetune_cartpole
     python benchmarks/studies/finetune_cost.py \\
-        --run cartpole-zero reference benchmarks/results/logs/finetune_cartpole/cartpole-zero_icopro-ft-reference_expert_500_0 \\
-        --run cartpole-zero incremental benchmarks/results/logs/finetune_cartpole/cartpole-zero_icopro_expert_500_0 \\
+        --run cartpole-zero reference $L/cartpole-zero_icopro-ft-reference_expert_500_0 \\
+        --run cartpole-zero incremental $L/cartpole-zero_icopro_expert_500_0 \\
         --out docs/images/finetune_cost.png --table benchmarks/studies/results/finetune_cost.md
 
 Each ``--run TASK SCHEDULE FOLDER`` names a run's log folder (its ``progress.csv``). Per iteration it reads the labels
@@ -19,8 +20,8 @@ import pathlib
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import pandas as pd  # noqa: E402
+import matplotlib.pyplot as plt
+import pandas as pd
 
 
 def per_iteration(folder: pathlib.Path) -> pd.DataFrame:
