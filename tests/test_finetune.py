@@ -10,7 +10,8 @@ from sb3_icopro import ICoPro
 
 
 def make_model(**kwargs):
-    params = {**SMALL_ICOPRO, "queries_per_iteration": 0, "batch_size": 32, **kwargs}
+    """A CartPole ICoPro without queries, with the incremental schedule unless ``kwargs`` say otherwise."""
+    params = {**SMALL_ICOPRO, "queries_per_iteration": 0, "batch_size": 32, "finetune_schedule": "incremental", **kwargs}
     model = ICoPro("MlpPolicy", cartpole_zero_proxy(), seed=0, **params)
     model.set_logger(Logger(folder=None, output_formats=[]))
     return model
@@ -178,6 +179,14 @@ def test_incremental_fits_new_labels_and_keeps_old_ones():
 def test_bad_finetune_parameters_are_rejected(kwargs, message):
     with pytest.raises(ValueError, match=message):
         make_model(**kwargs)
+
+
+def test_reference_is_the_default_and_each_schedule_has_its_learning_rate():
+    reference = ICoPro("MlpPolicy", cartpole_zero_proxy(), **SMALL_ICOPRO)
+    assert reference.finetune_schedule == "reference" and reference.finetune_learning_rate == 1e-4
+    incremental = make_model()
+    assert incremental.finetune_learning_rate == 1e-3
+    assert make_model(finetune_learning_rate=3e-4).finetune_learning_rate == 3e-4
 
 
 def test_schedule_survives_save_and_load(tmp_path):

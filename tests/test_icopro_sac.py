@@ -175,7 +175,7 @@ def test_icopro_sac_runs_every_phase_and_logs_it(recording_logger):
     assert np.allclose(labels.actions[: len(labels)][first, 0], best_action(observed))
     for key in [
         "train/finetune_accuracy",
-        "train/finetune_passes",
+        "train/finetune_epochs",
         "train/critic_loss",
         "train/actor_loss",
         "train/label_margin_loss",

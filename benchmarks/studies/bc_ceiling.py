@@ -265,11 +265,6 @@ def fit_and_score(
     if not 0 <= dagger_rounds < n_labels:
         raise ValueError(f"dagger_rounds must be in [0, {n_labels}), got {dagger_rounds}")
     cls, policy, kwargs = model_arguments(RunSpec(task_name, algo, "expert", n_labels, seed, "full"), env.action_space)
-    # Behaviour cloning by the reference finetune loop (epochs over every label until the target), at the learning
-    # rate its results were recorded with (ICoPro's reference 1e-4 where the task's entry sets none).
-    if algo == "icopro":
-        kwargs.setdefault("finetune_learning_rate", 1e-4)
-    kwargs.update(finetune_schedule="reference")
     kwargs.update(labeler=None, queries_per_iteration=0, labeled_buffer_size=max(n_labels, 1), **(overrides or {}))
     model = cls(policy, env, **kwargs)
     model.set_logger(Logger(folder=None, output_formats=[]))  # the finetune phase's figures, read below

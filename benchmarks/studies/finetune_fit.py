@@ -42,9 +42,7 @@ def fit_per_iteration(
     task = TASKS[spec.task]
     env = task.make_env(spec.seed, True)
     cls, policy, kwargs = model_arguments(spec, env.action_space)
-    # The study measures the reference finetune loop (epochs over every label), as when its results were recorded.
-    kwargs = {**kwargs, "finetune_schedule": "reference", **(overrides or {}), "label_loss_space": label_loss_space}
-    model = cls(policy, env, **kwargs)
+    model = cls(policy, env, **{**kwargs, **(overrides or {}), "label_loss_space": label_loss_space})
     with tempfile.TemporaryDirectory() as folder:
         model.set_logger(configure(folder, ["csv"]))
         model.learn(steps)

@@ -14,6 +14,10 @@ from sb3_icopro.common.corrective.finetune import FinetunePhase, FinetuneStep
 from sb3_icopro.common.corrective.propagation import PropagationBatch
 from sb3_icopro.common.losses import large_margin_loss
 
+# The finetune learning rate each schedule was measured with when none is given (docs/results/cost.md): the
+# reference's 1e-4; 1e-3 for the incremental schedule, whose few updates must each count.
+FINETUNE_LEARNING_RATES = {"reference": 1e-4, "incremental": 1e-3}
+
 
 class ICoPro(FinetunePhase, CorrectiveDQN):
     """ICoPro: a DQN that learns from a proxy reward and a labeler's corrective actions.
@@ -34,12 +38,13 @@ class ICoPro(FinetunePhase, CorrectiveDQN):
     :param finetune_target_accuracy: the finetune phase stops after the pass whose training accuracy on its labels
         reaches this (reference 0.98)
     :param finetune_max_epochs: with the ``"reference"`` schedule, the most epochs over every label (reference 6000)
-    :param finetune_learning_rate: Adam learning rate of the finetune phase, state reset each phase (reference 1e-4;
-        1e-3 with the incremental schedule, whose few updates must each count)
-    :param finetune_schedule: ``"incremental"`` (default): each minibatch holds new labels (up to
+    :param finetune_learning_rate: Adam learning rate of the finetune phase, state reset each phase; None (default):
+        the schedule's, 1e-4 (the reference's) for ``"reference"``, 1e-3 for ``"incremental"``, whose few updates
+        must each count
+    :param finetune_schedule: ``"reference"`` (default): the paper's code, epochs over every label until the
+        accuracy target or ``finetune_max_epochs``. ``"incremental"``: each minibatch holds new labels (up to
         ``finetune_new_share`` of it, every new label once a pass) and older labels drawn at random, for at most
-        ``finetune_max_passes`` passes over the new labels; a phase without new labels makes no update.
-        ``"reference"``: the paper's code, epochs over every label (see
+        ``finetune_max_passes`` passes over the new labels; a phase without new labels makes no update (see
         :mod:`~sb3_icopro.common.corrective.finetune`; docs/icopro.md, "The finetune phase's cost")
     :param finetune_max_passes: with the ``"incremental"`` schedule, the most passes over the new labels
     :param finetune_new_share: with the ``"incremental"`` schedule, the share of each minibatch given to new labels
@@ -67,8 +72,8 @@ class ICoPro(FinetunePhase, CorrectiveDQN):
         use_finetune: bool = True,
         finetune_target_accuracy: float = 0.98,
         finetune_max_epochs: int = 6000,
-        finetune_learning_rate: float = 1e-3,
-        finetune_schedule: str = "incremental",
+        finetune_learning_rate: float | None = None,
+        finetune_schedule: str = "reference",
         finetune_max_passes: int = 20,
         finetune_new_share: float = 0.5,
         finetune_patience: int | None = None,
@@ -86,7 +91,9 @@ class ICoPro(FinetunePhase, CorrectiveDQN):
             use_finetune=use_finetune,
             finetune_target_accuracy=finetune_target_accuracy,
             finetune_max_epochs=finetune_max_epochs,
-            finetune_learning_rate=finetune_learning_rate,
+            finetune_learning_rate=FINETUNE_LEARNING_RATES.get(finetune_schedule, 1e-4)
+            if finetune_learning_rate is None
+            else finetune_learning_rate,
             finetune_schedule=finetune_schedule,
             finetune_max_passes=finetune_max_passes,
             finetune_new_share=finetune_new_share,

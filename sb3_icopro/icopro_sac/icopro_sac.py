@@ -52,7 +52,7 @@ class ICoProSAC(FinetunePhase, CorrectiveActorCritic, SAC):
     :param finetune_max_epochs: with the ``"reference"`` schedule, the most epochs over every label. Lower than
         ICoPro's 6000: a regression to labels that contradict each other (a noisy labeler) may never reach the target
     :param finetune_learning_rate: Adam learning rate of the finetune phase, state reset each phase (SAC's 3e-4)
-    :param finetune_schedule: ``"incremental"`` (default) or ``"reference"``, as ICoPro's
+    :param finetune_schedule: ``"reference"`` (default) or ``"incremental"``, as ICoPro's
         (:class:`~sb3_icopro.icopro.ICoPro`)
     :param finetune_max_passes: with the ``"incremental"`` schedule, the most passes over the new labels
     :param finetune_new_share: with the ``"incremental"`` schedule, the share of each minibatch given to new labels
@@ -95,7 +95,7 @@ class ICoProSAC(FinetunePhase, CorrectiveActorCritic, SAC):
         finetune_target_accuracy: float = 0.98,
         finetune_max_epochs: int = 1000,
         finetune_learning_rate: float = 3e-4,
-        finetune_schedule: str = "incremental",
+        finetune_schedule: str = "reference",
         finetune_max_passes: int = 20,
         finetune_new_share: float = 0.5,
         finetune_patience: int | None = None,

@@ -6,13 +6,15 @@ fits) and its gradient step. It also holds and checks the parameters of ICoPro's
 
 Two schedules (``finetune_schedule``):
 
-- ``"incremental"`` (default): what is new is fitted, what is old is kept. Each minibatch holds up to
+- ``"reference"`` (default): the paper's code: epochs over every label until the accuracy target or
+  ``finetune_max_epochs``.
+- ``"incremental"``: what is new is fitted, what is old is kept. Each minibatch holds up to
   ``finetune_new_share`` of the batch of this phase's new labels (every new label once a pass) and is filled with
   older labels drawn uniformly; at most ``finetune_max_passes`` passes over the new labels, stopping after the pass
   whose (weighted) accuracy reaches ``finetune_target_accuracy``. Its cost grows with the new labels, not with the
-  label set; a phase with no new label makes no update.
-- ``"reference"``: the paper's code: epochs over every label until the accuracy target or
-  ``finetune_max_epochs``.
+  label set; a phase with no new label makes no update. It keeps CartPole-zero's return at 2% of the reference's
+  updates, but not the fit of the corrections on highway and Freeway (docs/results/cost.md), so it is not the
+  default.
 
 Either stops early after ``finetune_patience`` passes (epochs) without a better accuracy, when set.
 """
