@@ -321,7 +321,10 @@ def test_wrappers_compose_and_check_the_base():
     with pytest.raises(TypeError):
         NoisyLabeler(object(), 0.1)  # type: ignore[arg-type]
     labeler = BudgetedLabeler(PartialLabeler(NoisyLabeler(OracleLabeler(CartPoleExpert()), 0.1, n_actions=2), 0.5), 50)
-    assert labeler.name == "BudgetedLabeler(PartialLabeler(NoisyLabeler(OracleLabeler(CartPoleExpert))))"
+    assert labeler.name == (
+        "BudgetedLabeler(max_labels=50, PartialLabeler(answer_prob=0.5, NoisyLabeler(random_action_prob=0.1, "
+        "OracleLabeler(CartPoleExpert))))"
+    )
     answers = labeler.label(queries(20))
     validate_corrections(queries(20), answers, n_actions=2)
 

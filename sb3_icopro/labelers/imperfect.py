@@ -1,6 +1,7 @@
 """Imperfect labelers: wrappers that make any labeler noisy, budgeted, or answer only some queries.
 
-They compose: ``BudgetedLabeler(NoisyLabeler(OracleLabeler(expert), 0.2), max_labels=500)``.
+They compose: ``BudgetedLabeler(NoisyLabeler(OracleLabeler(expert), 0.2), max_labels=500)``. Models of how people
+err (late, biased, Boltzmann-rational, skipping, inconsistent) are in :mod:`sb3_icopro.labelers.human`.
 A query a wrapper does not answer comes back as ``Correction(skipped=True)``, which adds no label (an empty
 ``Correction`` would mean "all good" and label the whole segment with the agent's actions).
 """
@@ -24,8 +25,27 @@ def labels_added_by(query: Query, correction: Correction) -> int:
     return correction.n_labels(len(query))
 
 
+def query_n_actions(query: Query, n_actions: int | None, who: str) -> int:
+    """The size of the discrete action space: ``n_actions`` when given, else the query's ``n_actions``, else the
+    number of its ``action_names``.
+
+    :raises ValueError: naming ``who`` when none of these says
+    """
+    if n_actions is not None:
+        return n_actions
+    if query.n_actions is not None:
+        return query.n_actions
+    if query.action_names is None:
+        raise ValueError(f"{who} needs the number of actions: pass n_actions=..., the environment names no actions")
+    return len(query.action_names)
+
+
 class LabelerWrapper(Labeler):
-    """A labeler that changes the answers of another one (``base``)."""
+    """A labeler that changes the answers of another one (``base``).
+
+    Its :attr:`name` is the chain of wrappers with their parameters (:meth:`parameters`), e.g.
+    ``NoisyLabeler(random_action_prob=0.2, seed=0, OracleLabeler(DQN))``: what the label store records per answer.
+    """
 
     def __init__(self, base: Labeler) -> None:
         if not isinstance(base, Labeler):
@@ -41,6 +61,38 @@ class LabelerWrapper(Labeler):
             raise InvalidCorrectionError(f"{self.base.name} returned {len(corrections)} answers to {len(queries)} queries")
         return corrections
 
+    def ask_some(self, queries: Sequence[Query], answered: Sequence[bool]) -> list[Correction]:
+        """``base``'s answers to the queries where ``answered`` is true, ``Correction(skipped=True)`` to the others
+        (``base`` is not shown them)."""
+        chosen = [query for query, answer in zip(queries, answered, strict=True) if answer]
+        answers = iter(self.ask_base(chosen))
+        return [next(answers) if answer else Correction(skipped=True) for answer in answered]
+
+    @property
+    def has_action_values(self) -> bool:
+        """Whether the labeler underneath scores every action (see :meth:`action_values`)."""
+        return bool(getattr(self.base, "has_action_values", False))
+
+    def action_values(self, query: Query) -> np.ndarray:
+        """The value of each action in each state of ``query``, (T, n_actions), of the labeler underneath (an
+        :class:`~sb3_icopro.labelers.OracleLabeler` of a model with values), before any wrapper changes its answers."""
+        return self.base.action_values(query)  # type: ignore[attr-defined, no-any-return]
+
+    def require_action_values(self, why: str) -> None:
+        """Fail now, naming what is missing, when the labeler underneath has no :meth:`action_values`.
+
+        :param why: what the values are for, to say in the error
+        """
+        if not self.has_action_values:
+            raise ValueError(
+                f"{type(self).__name__} needs a labeler with action values ({why}): an OracleLabeler of a DQN-family "
+                f"model or of a scripted expert that scores actions (such as HighwayExpert); {self.base.name} has none"
+            )
+
+    def parameters(self) -> dict[str, object]:
+        """The parameters shown in :attr:`name` (subclasses list theirs; ``None`` values are left out)."""
+        return {}
+
     def preferred_actions(self, query: Query) -> np.ndarray | None:
         """``base``'s preferred actions: what the underlying labeler thinks, before this wrapper changes its answers
         (no noise, no budget, no skipping)."""
@@ -55,7 +107,15 @@ class LabelerWrapper(Labeler):
 
     @property
     def name(self) -> str:
-        return f"{type(self).__name__}({self.base.name})"
+        shown = [f"{key}={_shown(value)}" for key, value in self.parameters().items() if value is not None]
+        return f"{type(self).__name__}({', '.join([*shown, self.base.name])})"
+
+
+def _shown(value: object) -> str:
+    """A parameter as :attr:`LabelerWrapper.name` shows it (arrays as lists)."""
+    if isinstance(value, np.ndarray):
+        return repr(value.tolist())
+    return repr(value)
 
 
 class NoisyLabeler(LabelerWrapper):
@@ -94,6 +154,7 @@ class NoisyLabeler(LabelerWrapper):
         self.random_action_prob = random_action_prob
         self.n_actions = n_actions
         self.action_space = action_space
+        self.seed = seed
         self.rng = np.random.default_rng(seed)
         self.n_replaced = 0
 
@@ -101,19 +162,13 @@ class NoisyLabeler(LabelerWrapper):
         corrections = self.ask_base(queries)
         return [self._perturb(query, correction) for query, correction in zip(queries, corrections, strict=True)]
 
-    def _n_actions(self, query: Query) -> int:
-        if self.n_actions is not None:
-            return self.n_actions
-        if query.n_actions is not None:
-            return query.n_actions
-        if query.action_names is None:
-            raise ValueError("NoisyLabeler needs the number of actions: pass n_actions=..., the environment names no actions")
-        return len(query.action_names)
+    def parameters(self) -> dict[str, object]:
+        return {"random_action_prob": self.random_action_prob, "seed": self.seed}
 
     def _perturb(self, query: Query, correction: Correction) -> Correction:
         if correction.skipped or correction.all_good:
             return correction
-        n_actions = self._n_actions(query) if self.action_space is None else 0
+        n_actions = query_n_actions(query, self.n_actions, type(self).__name__) if self.action_space is None else 0
         actions = {}
         for step, action in correction.actions.items():
             if self.rng.random() < self.random_action_prob:
@@ -150,6 +205,9 @@ class BudgetedLabeler(LabelerWrapper):
         self.n_labels = 0
         self.n_skipped = 0
         self._announced = False
+
+    def parameters(self) -> dict[str, object]:
+        return {"max_labels": self.max_labels}
 
     @property
     def remaining(self) -> int:
@@ -205,16 +263,18 @@ class PartialLabeler(LabelerWrapper):
         if not 0.0 <= answer_prob <= 1.0:
             raise ValueError(f"answer_prob must lie in [0, 1], got {answer_prob}")
         self.answer_prob = answer_prob
+        self.seed = seed
         self.rng = np.random.default_rng(seed)
         self.n_answered = 0
         self.n_skipped = 0
 
+    def parameters(self) -> dict[str, object]:
+        return {"answer_prob": self.answer_prob, "seed": self.seed}
+
     def label(self, queries: Sequence[Query]) -> list[Correction]:
-        answered = self.rng.random(len(queries)) < self.answer_prob
-        chosen = [query for query, answer in zip(queries, answered, strict=True) if answer]
-        answers = iter(self.ask_base(chosen))
-        corrections = [next(answers) if answer else Correction(skipped=True) for answer in answered]
-        self.n_answered += len(chosen)
-        self.n_skipped += len(queries) - len(chosen)
-        logger.info("%s: answered %d of %d queries", self.name, len(chosen), len(queries))
+        answered = list(self.rng.random(len(queries)) < self.answer_prob)
+        corrections = self.ask_some(queries, answered)
+        self.n_answered += sum(answered)
+        self.n_skipped += len(queries) - sum(answered)
+        logger.info("%s: answered %d of %d queries", self.name, sum(answered), len(queries))
         return corrections

@@ -52,6 +52,16 @@ def q_values_of(
     return None
 
 
+def has_q_values(model: Any) -> bool:
+    """Whether :func:`q_values_of` can score every action of ``model``, judged without asking it: a DQN-family
+    policy (``q_net`` or ``quantile_net``), or a :class:`ScriptedExpert` that implements
+    :meth:`~ScriptedExpert.action_values`."""
+    if isinstance(model, ScriptedExpert):
+        return type(model).action_values is not ScriptedExpert.action_values
+    policy = getattr(model, "policy", None)
+    return hasattr(policy, "obs_to_tensor") and (hasattr(policy, "q_net") or hasattr(policy, "quantile_net"))
+
+
 _ALGORITHM_MODULES = ("stable_baselines3", "sb3_contrib", "sb3_icopro")
 
 
@@ -215,6 +225,41 @@ class OracleLabeler(Labeler):
         q_diff = opinion.values[steps, opinion.actions] - opinion.values[steps, query.actions]
         return np.where(q_diff > 0, opinion.actions, query.actions)
 
+    @property
+    def has_action_values(self) -> bool:
+        """Whether the oracle scores every action (see :func:`has_q_values`), so :meth:`action_values` can answer."""
+        return has_q_values(self.model)
+
+    def action_values(self, query: Query) -> np.ndarray:
+        """The oracle's value of each action in each state of ``query``, (T, n_actions), larger is better: the values
+        its ``"q_diff"`` rule compares (asked once per query, whatever ``correct_by``).
+
+        :raises ValueError: for action vectors (a Box action space), or an oracle without values
+        """
+        if is_continuous(query):
+            raise ValueError(f"{self.name} has action values for discrete actions only, the query's are vectors")
+        opinion = self._opinion(query)
+        if opinion.values is None:
+            observations = self._observations(query)
+            if isinstance(self.model, ScriptedExpert):
+                values = self.model.predict_values(observations, infos=query.infos)  # type: ignore[arg-type]
+            else:
+                values = q_values_of(self.model, observations)
+            if values is None:
+                raise ValueError(
+                    f"{self.name} has no action values: its model must be of the DQN family (q_net, quantile_net) "
+                    "or a scripted expert with action_values"
+                )
+            opinion = _Opinion(opinion.actions, np.asarray(values, dtype=np.float64))
+            self._opinions[query_key(query)] = (query, opinion)
+        return np.asarray(opinion.values)
+
+    def _observations(self, query: Query) -> Any:
+        """The query's observations as the oracle reads them (normalised by its ``vec_normalize``, if any)."""
+        if self.vec_normalize is not None:
+            return self.vec_normalize.normalize_obs(query.observations)  # type: ignore[arg-type]
+        return query.observations
+
     def _opinion(self, query: Query) -> _Opinion:
         key = query_key(query)
         cached = self._opinions.get(key)
@@ -228,9 +273,7 @@ class OracleLabeler(Labeler):
 
     def _ask_oracle(self, query: Query) -> _Opinion:
         wants_values = self.correct_by == "q_diff" and not is_continuous(query)
-        observations = query.observations
-        if self.vec_normalize is not None:
-            observations = self.vec_normalize.normalize_obs(observations)  # type: ignore[arg-type]
+        observations = self._observations(query)
         if isinstance(self.model, ScriptedExpert):
             # Scripted experts may read the step's info (e.g. the emulator RAM).
             if wants_values:
