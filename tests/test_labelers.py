@@ -24,6 +24,7 @@ from sb3_icopro.labelers import (
     PartialLabeler,
     Query,
     algorithm_class,
+    has_q_values,
     labels_added_by,
     q_values_of,
     validate_corrections,
@@ -169,6 +170,24 @@ def test_oracle_over_a_scripted_expert_with_values_follows_correct_by(correct_by
     labeler = OracleLabeler(ValueTableExpert(), corrections_per_segment=per_segment, correct_by=correct_by)
     (correction,) = labeler.label([make_query(Q_TABLE, AGENT)])
     assert dict(correction.actions) == expected
+
+
+@pytest.mark.parametrize("correct_by", ["q_diff", "earliest"])
+def test_oracle_action_values_whatever_its_rule_asked_once_per_query(correct_by):
+    expert = ValueTableExpert()
+    query = make_query(Q_TABLE, AGENT)
+    for model in (QTableModel(), expert):
+        labeler = OracleLabeler(model, correct_by=correct_by)
+        assert labeler.has_action_values and has_q_values(model)
+        labeler.label([query])
+        np.testing.assert_allclose(labeler.action_values(query), Q_TABLE, rtol=1e-6)
+    evaluated = expert.evaluated
+    np.testing.assert_allclose(labeler.action_values(query), Q_TABLE, rtol=1e-6)
+    assert expert.evaluated == evaluated  # the second time from the labeler's cache
+    for model in (CartPoleExpert(), FixedActionModel(0)):
+        assert not OracleLabeler(model).has_action_values and not has_q_values(model)
+    with pytest.raises(ValueError, match="has no action values"):
+        OracleLabeler(FixedActionModel(0)).action_values(query)
 
 
 def test_oracle_correct_by_applies_to_q_values_and_falls_back_to_earliest_without_values():
