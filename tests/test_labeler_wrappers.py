@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import pathlib
 import re
 from typing import Any
 
@@ -315,3 +316,14 @@ def test_bad_wrapper_specs_say_what_is_wrong():
         build("SkippingLabeler", cartpole, skip_prob=2)
     with pytest.raises(ValueError, match="change_prob must lie in"):
         build("InconsistentLabeler", cartpole, change_prob=-0.1)
+
+
+def test_the_docs_zoo_spec_of_the_wrappers_builds():
+    page = (pathlib.Path(__file__).resolve().parent.parent / "docs" / "labelers.md").read_text()
+    section = page.split("## Labelers that err as people do")[1]
+    (entry,) = yaml.safe_load(section.split("```yaml")[1].split("```")[0]).values()
+    labeler = build_from_spec(entry["labeler"])
+    assert labeler.name == (
+        "BiasedLabeler(preferred_action=1, min_gap=0.1, unsure_prob=0.0, seed=0, "
+        "LateLabeler(delay=(1, 3), seed=0, OracleLabeler(HighwayExpert)))"
+    )
