@@ -306,6 +306,8 @@ def test_bad_wrapper_specs_say_what_is_wrong():
         build("BoltzmannLabeler", cartpole, temperature=0.5)
     with pytest.raises(ValueError, match="temperature must be a finite number >= 0, got -1"):
         build("BoltzmannLabeler", highway, temperature=-1)
+    with pytest.raises(ValueError, match=r"temperature must be a number, got '0\.5'"):
+        build("BoltzmannLabeler", highway, temperature="0.5")
     with pytest.raises(TypeError, match="unexpected keyword argument 'temp'"):
         build("BoltzmannLabeler", highway, temp=0.5)
     with pytest.raises(ValueError, match=r"delay must be an int >= 0 or \[low, high\]"):

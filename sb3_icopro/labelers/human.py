@@ -43,13 +43,20 @@ def _copy(action: Action) -> Action:
     return action.copy() if isinstance(action, np.ndarray) else action
 
 
+def _number(name: str, value: object) -> float:
+    """``value`` as a float; a clear error for anything but a real number (a quoted YAML value, ``None``, a bool)."""
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    return float(value)
+
+
 def _check_prob(name: str, value: float) -> None:
-    if not 0.0 <= value <= 1.0:
+    if not 0.0 <= _number(name, value) <= 1.0:
         raise ValueError(f"{name} must lie in [0, 1], got {value}")
 
 
 def _check_min_gap(min_gap: float | None) -> None:
-    if min_gap is not None and not (np.isfinite(min_gap) and min_gap > 0):
+    if min_gap is not None and not (np.isfinite(_number("min_gap", min_gap)) and min_gap > 0):
         raise ValueError(f"min_gap must be a finite value gap > 0 (in the units of the action values), got {min_gap}")
 
 
@@ -83,7 +90,7 @@ class BoltzmannLabeler(LabelerWrapper):
         self, base: Labeler, temperature: float, action_space: spaces.Box | None = None, seed: int | None = None
     ) -> None:
         super().__init__(base)
-        if not (np.isfinite(temperature) and temperature >= 0):
+        if not (np.isfinite(_number("temperature", temperature)) and temperature >= 0):
             raise ValueError(f"temperature must be a finite number >= 0, got {temperature}")
         _check_box(action_space, "to scale the noise of action vectors")
         if action_space is None:
