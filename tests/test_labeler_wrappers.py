@@ -223,6 +223,8 @@ def test_skipping_by_value_gap_skips_the_segments_too_close_to_call():
     assert skipped.skipped and answered == Correction({0: 0, 1: 0, 2: 0})
     with pytest.raises(ValueError, match="never skips"):
         SkippingLabeler(every_state_corrected())
+    with pytest.raises(ValueError, match=r"SkippingLabeler needs a labeler with action values .*ScriptedLabeler has none"):
+        SkippingLabeler(ScriptedLabeler(None), min_gap=0.5)
     with pytest.raises(ValueError, match="skip_prob must lie in"):
         SkippingLabeler(every_state_corrected(), skip_prob=1.5)
 
@@ -250,6 +252,7 @@ def test_inconsistent_answers_a_repeated_state_differently_with_the_stated_proba
 
 
 # -------------------------------------------------------------------------------- provenance: store and model
+@pytest.mark.slow
 def test_the_store_records_the_wrapper_chain_with_its_parameters_before_and_after_a_save_load_round_trip(tmp_path):
     oracle = OracleLabeler(DQN("MlpPolicy", cartpole_zero_proxy(), seed=0))
     labeler = LateLabeler(BoltzmannLabeler(oracle, temperature=0.5, seed=0), delay=1)
