@@ -10,13 +10,16 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from sb3_icopro.common.corrective import QueryRound
 from sb3_icopro.common.labeled_buffer import LabelBufferFullError, LabeledBuffer
 from sb3_icopro.common.recorder import IterationRecorder
+from sb3_icopro.common.segments import SegmentCut
 from sb3_icopro.labelers import Correction
 
 OBSERVATIONS = spaces.Box(-10.0, 10.0, (2,), np.float32)
 ACTIONS = spaces.Discrete(3)
 
 
-def filled_round(labeled_capacity: int = 100, steps: int = 20, done_at: int = 13) -> QueryRound:
+def filled_round(
+    labeled_capacity: int = 100, steps: int = 20, done_at: int = 13, segment_cut: SegmentCut = "whole"
+) -> QueryRound:
     """Two envs, ``steps`` steps each; env 0's episode ends at step ``done_at``. Observation = (step, env)."""
     buffer = ReplayBuffer(50, OBSERVATIONS, ACTIONS, device="cpu", n_envs=2)
     for step in range(steps):
@@ -32,6 +35,7 @@ def filled_round(labeled_capacity: int = 100, steps: int = 20, done_at: int = 13
         iteration=3,
         steps_per_env=steps,
         segment_length=5,
+        segment_cut=segment_cut,
         action_space=ACTIONS,
     )
 
@@ -48,6 +52,22 @@ def test_candidate_segments_stay_within_episodes_env_by_env():
         (1, [10, 11, 12, 13, 14]),
         (1, [15, 16, 17, 18, 19]),
     ]
+
+
+def test_partial_cut_also_queries_the_steps_left_over():
+    segments = filled_round(segment_cut="partial").candidate_segments()
+    # env 0's first episode ends with steps 10-13, four steps; the iteration ends with the fifth step of 14-19.
+    assert [(s.env_index, s.positions.tolist()) for s in segments][:4] == [
+        (0, [0, 1, 2, 3, 4]),
+        (0, [5, 6, 7, 8, 9]),
+        (0, [10, 11, 12, 13]),
+        (0, [14, 15, 16, 17, 18]),
+    ]
+    assert segments[4].positions.tolist() == [19]
+    query_round = filled_round(segment_cut="partial")
+    query = query_round.make_queries([(2, segments[2])])[0]
+    assert len(query) == 4
+    assert query_round.store_corrections([query], [Correction()]) == 4
 
 
 def test_queries_carry_the_stored_steps():

@@ -325,7 +325,7 @@ class LegacyDraw:
     def select_segments(self):
         positions = self._newest_positions()
         segments = cut_segments(
-            positions, self.replay_buffer.dones[positions], self.segment_length, align=self.segment_alignment
+            positions, self.replay_buffer.dones[positions], self.segment_length, align=self.segment_alignment, cut="whole"
         )
         n_queries = min(self.queries_per_iteration, len(segments))
         chosen = np.sort(np.random.choice(len(segments), size=n_queries, replace=False))

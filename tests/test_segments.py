@@ -12,10 +12,10 @@ def test_segments_split_at_episode_ends():
     ends = np.zeros((12, 1), dtype=bool)
     ends[4, 0] = True  # the first episode ends at position 14: [13, 14] and the final [5] are too short
     # The first episode ends at position 14 (step 4); the iteration ends at position 5, mid-episode.
-    segments = cut_segments(positions, ends, 3, align="start")
+    segments = cut_segments(positions, ends, 3, align="start", cut="whole")
     assert [s.positions.tolist() for s in segments] == [[10, 11, 12], [15, 0, 1], [2, 3, 4]]
     # Cut back from the ends: the steps that end an episode (and the iteration) are queryable.
-    segments = cut_segments(positions, ends, 3, align="end")
+    segments = cut_segments(positions, ends, 3, align="end", cut="whole")
     assert [s.positions.tolist() for s in segments] == [[12, 13, 14], [0, 1, 2], [3, 4, 5]]
 
 
@@ -28,7 +28,7 @@ def test_segments_end_alignment_covers_every_episode_end():
     ends[episode_ends, 0] = True
     positions = np.arange(len(ends))
     queried = {
-        align: {int(p) for s in cut_segments(positions, ends, 10, align=align) for p in s.positions}
+        align: {int(p) for s in cut_segments(positions, ends, 10, align=align, cut="whole") for p in s.positions}
         for align in ("end", "start")
     }
     assert {int(e) for e in episode_ends if e in queried["end"]} == {11, 22, 35, 47, 77}  # all but the 7-step one
@@ -46,9 +46,9 @@ def test_segments_reject_an_unknown_alignment():
     length=st.integers(1, 12),
     align=st.sampled_from(["end", "start"]),
 )
-def test_segments_never_cross_episodes_nor_overlap(ends, length, align):
+def test_whole_segments_never_cross_episodes_nor_overlap(ends, length, align):
     positions = np.arange(len(ends))
-    segments = cut_segments(positions, ends, length, align=align)
+    segments = cut_segments(positions, ends, length, align=align, cut="whole")
     used = set()
     for segment in segments:
         assert len(segment.positions) == length
@@ -78,3 +78,58 @@ def test_segments_never_cross_episodes_nor_overlap(ends, length, align):
                 if step - previous_end >= length:
                     assert (env, int(step)) in closing
                 previous_end = step
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    ends=arrays(bool, st.tuples(st.integers(1, 60), st.integers(1, 3))),
+    length=st.integers(1, 12),
+    align=st.sampled_from(["end", "start"]),
+)
+def test_partial_segments_cover_every_step_once_within_episodes(ends, length, align):
+    positions = np.arange(len(ends))
+    segments = cut_segments(positions, ends, length, align=align, cut="partial")
+    whole = cut_segments(positions, ends, length, align=align, cut="whole")
+    covered = []
+    for segment in segments:
+        assert 1 <= len(segment.positions) <= length
+        assert np.all(np.diff(segment.positions) == 1)
+        assert not ends[segment.positions[:-1], segment.env_index].any()
+        covered += [(segment.env_index, int(p)) for p in segment.positions]
+    # Every step of every env is in exactly one segment.
+    assert sorted(covered) == [(env, step) for env in range(ends.shape[1]) for step in range(len(ends))]
+    # The whole segments are those of cut="whole"; each episode piece adds at most one shorter one.
+    full = [(s.env_index, s.positions.tolist()) for s in segments if len(s.positions) == length]
+    assert full == [(s.env_index, s.positions.tolist()) for s in whole]
+    n_pieces = sum(len(np.unique(np.r_[0, np.flatnonzero(ends[:, env]) + 1, len(ends)])) - 1 for env in range(ends.shape[1]))
+    assert len(segments) - len(whole) <= n_pieces
+    # Every episode end closes a segment.
+    closing = {(s.env_index, int(s.positions[-1])) for s in segments}
+    assert {(int(env), int(step)) for step, env in zip(*np.nonzero(ends), strict=True)} <= closing
+
+
+def test_partial_cut_queries_episodes_shorter_than_a_segment():
+    # A new agent's MinAtar Breakout games last 6-10 steps: with 20-step segments cut="whole" has nothing to ask.
+    lengths = [7, 6, 9, 10, 8]
+    ends = np.zeros((sum(lengths), 1), dtype=bool)
+    ends[np.cumsum(lengths) - 1, 0] = True
+    positions = np.arange(len(ends))
+    assert cut_segments(positions, ends, 20, cut="whole") == []
+    segments = cut_segments(positions, ends, 20, cut="partial")
+    assert [len(s.positions) for s in segments] == lengths
+    assert [int(s.positions[-1]) for s in segments] == (np.cumsum(lengths) - 1).tolist()
+
+
+def test_partial_remainder_sits_where_whole_segments_do_not():
+    ends = np.zeros((12, 1), dtype=bool)
+    ends[11, 0] = True
+    positions = np.arange(12)
+    start = cut_segments(positions, ends, 5, align="start", cut="partial")
+    assert [s.positions.tolist() for s in start] == [[0, 1, 2, 3, 4], [5, 6, 7, 8, 9], [10, 11]]
+    end = cut_segments(positions, ends, 5, align="end", cut="partial")
+    assert [s.positions.tolist() for s in end] == [[0, 1], [2, 3, 4, 5, 6], [7, 8, 9, 10, 11]]
+
+
+def test_segments_reject_an_unknown_cut():
+    with pytest.raises(ValueError, match="cut must be one of"):
+        cut_segments(np.arange(4), np.zeros((4, 1), dtype=bool), 2, cut="grid")  # type: ignore[arg-type]

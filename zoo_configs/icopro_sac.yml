@@ -13,6 +13,7 @@ Pendulum-v1:
   policy: MlpPolicy
   steps_per_iteration: 1000
   segment_length: 10
+  segment_cut: whole  # episode tails shorter than a segment are not queried, as when docs/results.md was measured
   queries_per_iteration: 10
   propagation_recent_iterations: 10
   batch_size: 256
@@ -36,6 +37,7 @@ sb3_icopro/BenchmarkPendulumSpin-v1:
   policy: MlpPolicy
   steps_per_iteration: 1000
   segment_length: 10
+  segment_cut: whole
   queries_per_iteration: 10
   propagation_recent_iterations: 10
   batch_size: 256
@@ -57,6 +59,7 @@ sb3_icopro/BenchmarkHighwayContinuous-v0:
   policy: MlpPolicy
   steps_per_iteration: 1000
   segment_length: 10
+  segment_cut: whole
   queries_per_iteration: 10
   propagation_recent_iterations: 10
   batch_size: 256

@@ -14,6 +14,7 @@ Pendulum-v1:
   noise_std: 0.3
   steps_per_iteration: 1000
   segment_length: 10
+  segment_cut: whole  # episode tails shorter than a segment are not queried, as when docs/results.md was measured
   queries_per_iteration: 10
   propagation_recent_iterations: 10
   batch_size: 256
@@ -30,6 +31,7 @@ sb3_icopro/BenchmarkPendulumSpin-v1:
   noise_std: 0.3
   steps_per_iteration: 1000
   segment_length: 10
+  segment_cut: whole
   queries_per_iteration: 10
   propagation_recent_iterations: 10
   batch_size: 256
@@ -51,6 +53,7 @@ sb3_icopro/BenchmarkHighwayContinuous-v0:
   noise_std: 0.3
   steps_per_iteration: 1000
   segment_length: 10
+  segment_cut: whole
   queries_per_iteration: 10
   propagation_recent_iterations: 10
   batch_size: 256

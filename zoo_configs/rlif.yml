@@ -11,6 +11,7 @@ sb3_icopro/CartPoleZeroProxy-v1:
   policy: MlpPolicy
   steps_per_iteration: 500
   segment_length: 10
+  segment_cut: whole  # episode tails shorter than a segment are not queried, as when docs/results.md was measured
   queries_per_iteration: 10
   propagation_recent_iterations: 10
   n_steps: 1
@@ -34,6 +35,7 @@ sb3_icopro/HighwayProxy-v0: &highway
   policy: DuelingMlpPolicy  # the reference's highway network: a 128-128 trunk, 128-unit value and advantage streams
   steps_per_iteration: 1000
   segment_length: 10
+  segment_cut: whole
   segment_alignment: end  # the steps before a crash can be queried (docs/results.md, highway-fast 20k)
   queries_per_iteration: 10
   propagation_recent_iterations: 100
@@ -83,6 +85,7 @@ atari: &atari
   n_timesteps: !!float 2e6
   steps_per_iteration: 5000
   segment_length: 25
+  segment_cut: whole
   queries_per_iteration: 20
   propagation_recent_iterations: 64
   n_steps: 1
@@ -156,6 +159,7 @@ sb3_icopro/BenchmarkCartPoleZero-v1:
   policy: MlpPolicy
   steps_per_iteration: 500
   segment_length: 10
+  segment_cut: whole
   queries_per_iteration: 10
   propagation_recent_iterations: 10
   n_steps: 1
@@ -179,6 +183,7 @@ sb3_icopro/BenchmarkHighwayFast-v0:
   policy: MlpPolicy
   steps_per_iteration: 500
   segment_length: 10
+  segment_cut: whole
   queries_per_iteration: 10
   propagation_recent_iterations: 100
   n_steps: 1
@@ -207,6 +212,7 @@ sb3_icopro/BenchmarkHighwayFast20k-v0:
   policy: DuelingMlpPolicy
   steps_per_iteration: 500
   segment_length: 10
+  segment_cut: whole
   segment_alignment: end
   queries_per_iteration: 30
   propagation_recent_iterations: 100
@@ -233,6 +239,7 @@ sb3_icopro/BenchmarkPong-v4:
     features_extractor_class: {class: sb3_icopro.common.torch_layers.SmallAtariCNN, call: false}
   steps_per_iteration: 2000
   segment_length: 25
+  segment_cut: whole
   queries_per_iteration: 20
   propagation_recent_iterations: 5
   n_steps: 1
@@ -261,6 +268,7 @@ sb3_icopro/BenchmarkFreeway-v4:
   policy_kwargs: *benchmark_atari_policy_kwargs
   steps_per_iteration: 2048
   segment_length: 25
+  segment_cut: whole
   queries_per_iteration: 20
   propagation_recent_iterations: 5
   n_steps: 1

@@ -21,7 +21,7 @@ from sb3_icopro.common.corrective.finetune import FinetunePhase, FinetuneStep
 from sb3_icopro.common.corrective.propagation import PropagationBatch
 from sb3_icopro.common.losses import action_distance, actor_label_loss, critic_margin_loss, unsquashed_label_loss
 from sb3_icopro.common.query_selection import QuerySelection
-from sb3_icopro.common.segments import SegmentAlignment
+from sb3_icopro.common.segments import SegmentAlignment, SegmentCut
 from sb3_icopro.labels.types import Labeler, LabelSink
 
 LABEL_LOSS_SPACES = ("squashed", "unsquashed")
@@ -122,6 +122,7 @@ class ICoProSAC(FinetunePhase, CorrectiveActorCritic, SAC):
         steps_per_iteration: int | None = None,
         segment_length: int = 10,
         segment_alignment: SegmentAlignment = "start",
+        segment_cut: SegmentCut = "partial",
         queries_per_iteration: int = 10,
         query_selection: QuerySelection = "uniform",
         max_labels: int | None = None,
@@ -175,6 +176,7 @@ class ICoProSAC(FinetunePhase, CorrectiveActorCritic, SAC):
             steps_per_iteration=steps_per_iteration,
             segment_length=segment_length,
             segment_alignment=segment_alignment,
+            segment_cut=segment_cut,
             queries_per_iteration=queries_per_iteration,
             query_selection=query_selection,
             max_labels=max_labels,

@@ -18,7 +18,7 @@ from sb3_icopro.common.corrective.checks import reject_replaced_keywords
 from sb3_icopro.common.corrective.propagation import PropagationBatch
 from sb3_icopro.common.losses import proxy_value_loss
 from sb3_icopro.common.query_selection import QuerySelection
-from sb3_icopro.common.segments import SegmentAlignment
+from sb3_icopro.common.segments import SegmentAlignment, SegmentCut
 from sb3_icopro.labels.types import Labeler, LabelSink
 
 
@@ -75,6 +75,7 @@ class PVPTD3(CorrectiveActorCritic, TD3):
         steps_per_iteration: int | None = None,
         segment_length: int = 10,
         segment_alignment: SegmentAlignment = "start",
+        segment_cut: SegmentCut = "partial",
         queries_per_iteration: int = 10,
         query_selection: QuerySelection = "uniform",
         max_labels: int | None = None,
@@ -125,6 +126,7 @@ class PVPTD3(CorrectiveActorCritic, TD3):
             steps_per_iteration=steps_per_iteration,
             segment_length=segment_length,
             segment_alignment=segment_alignment,
+            segment_cut=segment_cut,
             queries_per_iteration=queries_per_iteration,
             query_selection=query_selection,
             max_labels=max_labels,

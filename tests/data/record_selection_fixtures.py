@@ -32,6 +32,7 @@ from sb3_icopro.labelers import Correction, Labeler, LabelStore, Query
 SMALL_ICOPRO = dict(
     steps_per_iteration=200,
     segment_length=10,
+    segment_cut="whole",  # whole 10-step segments only, as when the tests and fixtures built on it were written
     queries_per_iteration=4,
     propagation_recent_iterations=5,
     n_steps=3,

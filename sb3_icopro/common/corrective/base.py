@@ -48,7 +48,7 @@ from sb3_icopro.common.labeled_buffer import LabeledBuffer
 from sb3_icopro.common.query_selection import QuerySelection, QuerySelector, SegmentSelection, make_selector, select_segments
 from sb3_icopro.common.recorder import IterationRecorder
 from sb3_icopro.common.replay import transitions_at
-from sb3_icopro.common.segments import Segment, SegmentAlignment
+from sb3_icopro.common.segments import Segment, SegmentAlignment, SegmentCut
 from sb3_icopro.labels.types import Correction, Labeler, LabelSink, Query, validate_corrections
 
 SelfCorrectiveAlgorithm = TypeVar("SelfCorrectiveAlgorithm", bound="CorrectiveAlgorithm")
@@ -79,6 +79,7 @@ class CorrectiveAlgorithm(DiagnosticsLogging):
         steps_per_iteration: int | None,
         segment_length: int,
         segment_alignment: SegmentAlignment,
+        segment_cut: SegmentCut,
         queries_per_iteration: int,
         query_selection: QuerySelection,
         max_labels: int | None,
@@ -99,6 +100,7 @@ class CorrectiveAlgorithm(DiagnosticsLogging):
         self.steps_per_iteration = steps_per_iteration
         self.segment_length = segment_length
         self.segment_alignment = segment_alignment
+        self.segment_cut = segment_cut
         self.queries_per_iteration = queries_per_iteration
         self.query_selection = query_selection
         self.max_labels = max_labels
@@ -241,6 +243,7 @@ class CorrectiveAlgorithm(DiagnosticsLogging):
             steps_per_env=self.train_freq.frequency,
             segment_length=self.segment_length,
             segment_alignment=self.segment_alignment,
+            segment_cut=self.segment_cut,
             stored_actions=self.stored_actions,
             env=self.env,
             action_space=self.action_space,

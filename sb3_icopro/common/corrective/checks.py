@@ -9,7 +9,7 @@ from stable_baselines3.common.buffers import NStepReplayBuffer, ReplayBuffer
 from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 
 from sb3_icopro.common.query_selection import QuerySelection, QuerySelector
-from sb3_icopro.common.segments import SEGMENT_ALIGNMENTS
+from sb3_icopro.common.segments import SEGMENT_ALIGNMENTS, SEGMENT_CUTS
 
 DEFAULT_STEPS_PER_ITERATION = 1000
 """Env steps per iteration when ``steps_per_iteration`` is not given (and the replay buffer holds two of them)."""
@@ -63,6 +63,8 @@ class CorrectiveParameters(Protocol):
     @property
     def segment_alignment(self) -> str: ...
     @property
+    def segment_cut(self) -> str: ...
+    @property
     def queries_per_iteration(self) -> int: ...
     @property
     def query_selection(self) -> QuerySelection: ...
@@ -102,6 +104,10 @@ def check_corrective_parameters(model: CorrectiveParameters, algorithm: str) -> 
         (
             model.segment_alignment in SEGMENT_ALIGNMENTS,
             f"segment_alignment must be one of {SEGMENT_ALIGNMENTS}, got {model.segment_alignment!r}",
+        ),
+        (
+            model.segment_cut in SEGMENT_CUTS,
+            f"segment_cut must be one of {SEGMENT_CUTS}, got {model.segment_cut!r}",
         ),
         (model.queries_per_iteration >= 0, f"queries_per_iteration must be >= 0, got {model.queries_per_iteration}"),
         (

@@ -28,7 +28,7 @@ from sb3_icopro.common.losses import td_loss, td_targets
 from sb3_icopro.common.policies import DUELING_POLICY_ALIASES
 from sb3_icopro.common.query_selection import QuerySelection
 from sb3_icopro.common.recorder import action_names_of
-from sb3_icopro.common.segments import SegmentAlignment
+from sb3_icopro.common.segments import SegmentAlignment, SegmentCut
 from sb3_icopro.labels.types import Labeler, LabelSink
 
 REPLACED_DQN_KEYWORDS: ReplacedKeywords = {
@@ -98,6 +98,10 @@ class CorrectiveDQN(CorrectiveAlgorithm, DQN):
         (default) cuts from the episode's start, leaving out its last ``len % segment_length`` steps; ``"end"``
         cuts back from its end, so the steps just before a crash or a game over can be queried. See
         :func:`~sb3_icopro.common.segments.cut_segments`
+    :param segment_cut: what becomes of an episode's steps left over from whole segments (an episode shorter than
+        ``segment_length``, or the last ``len % segment_length`` steps): ``"partial"`` (default) queries them as one
+        shorter segment, so tasks whose early episodes are short (MinAtar) get labels from the first iteration;
+        ``"whole"`` leaves them out (the behaviour before issue 29, which the zoo configs of earlier tasks keep)
     :param queries_per_iteration: N_q, segments shown to the labeler per iteration (reference: Atari 20,
         highway 10); 0 trains from the labels already held
     :param query_selection: which of the newest iteration's segments are queried: ``"uniform"`` (default, the
@@ -156,6 +160,7 @@ class CorrectiveDQN(CorrectiveAlgorithm, DQN):
         steps_per_iteration: int | None = None,
         segment_length: int = 10,
         segment_alignment: SegmentAlignment = "start",
+        segment_cut: SegmentCut = "partial",
         queries_per_iteration: int = 10,
         query_selection: QuerySelection = "uniform",
         max_labels: int | None = None,
@@ -210,6 +215,7 @@ class CorrectiveDQN(CorrectiveAlgorithm, DQN):
             steps_per_iteration=steps_per_iteration,
             segment_length=segment_length,
             segment_alignment=segment_alignment,
+            segment_cut=segment_cut,
             queries_per_iteration=queries_per_iteration,
             query_selection=query_selection,
             max_labels=max_labels,

@@ -17,7 +17,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_icopro.common.labeled_buffer import LabelBufferFullError, LabeledBuffer
 from sb3_icopro.common.recorder import IterationRecorder, display_action_names
 from sb3_icopro.common.replay import observations_at
-from sb3_icopro.common.segments import Segment, SegmentAlignment, cut_segments
+from sb3_icopro.common.segments import Segment, SegmentAlignment, SegmentCut, cut_segments
 from sb3_icopro.labels.types import Correction, Query
 
 ActionReader = Callable[[np.ndarray, int], np.ndarray]
@@ -45,6 +45,8 @@ class QueryRound:
     :param segment_length: T, steps per query segment
     :param segment_alignment: how an episode's steps are cut into segments (see
         :func:`~sb3_icopro.common.segments.cut_segments`)
+    :param segment_cut: whether an episode piece's steps left over from whole segments form a shorter segment
+        (``"partial"``) or are not queried (``"whole"``)
     :param stored_actions: (positions, env index) -> the agent's actions there, as a labeler sees them; by default
         :func:`discrete_actions`
     :param env: the env, for the action names a person sees (``None``: no names)
@@ -58,6 +60,7 @@ class QueryRound:
     steps_per_env: int
     segment_length: int
     segment_alignment: SegmentAlignment = "start"
+    segment_cut: SegmentCut = "partial"
     stored_actions: ActionReader | None = None
     env: VecEnv | None = None
     action_space: spaces.Space | None = None
@@ -70,7 +73,8 @@ class QueryRound:
     def candidate_segments(self) -> list[Segment]:
         """The newest iteration's segments that could be queried, env by env, in time order."""
         positions = self.newest_positions()
-        return cut_segments(positions, self.replay_buffer.dones[positions], self.segment_length, align=self.segment_alignment)
+        ends = self.replay_buffer.dones[positions]
+        return cut_segments(positions, ends, self.segment_length, align=self.segment_alignment, cut=self.segment_cut)
 
     def raw_observations(self, positions: np.ndarray, env_index: int | slice) -> np.ndarray | dict[str, np.ndarray]:
         """The observations stored at ``positions`` of env ``env_index``, before any ``VecNormalize``."""
