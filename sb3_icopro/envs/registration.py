@@ -11,6 +11,8 @@ from typing import Any
 
 import gymnasium as gym
 
+from sb3_icopro.envs.minatar import minatar_env_ids
+
 ENV_IDS: dict[str, tuple[str, dict[str, Any]]] = {
     "sb3_icopro/CartPoleZeroProxy-v1": ("sb3_icopro.envs.cartpole:make_cartpole_zero_proxy", {}),
     "sb3_icopro/HighwayProxy-v0": ("sb3_icopro.envs.highway:make_highway_env", {"fast": False}),
@@ -27,10 +29,12 @@ ENV_IDS: dict[str, tuple[str, dict[str, Any]]] = {
     "sb3_icopro/BenchmarkFreeway-v4": ("sb3_icopro.envs.atari:make_ale_env", {"game_id": "FreewayNoFrameskip-v4"}),
     "sb3_icopro/BenchmarkPendulumSpin-v1": ("sb3_icopro.envs.pendulum:make_pendulum_spin_proxy", {}),
     "sb3_icopro/BenchmarkHighwayContinuous-v0": ("sb3_icopro.envs.highway:make_highway_continuous_env", {}),
+    # MinAtar's five games (sb3_icopro/MinAtarBreakoutProxy-v1, ...); they take proxy=<name> (default "score").
+    **minatar_env_ids(),
 }
 """id -> (entry point, default kwargs). The highway ids (continuous one included) take ``proxy=<preset>`` (default
-``"lane_change"``); the
-benchmark's Atari ids are the game's own env, to be wrapped by ``AtariProxyWrapper`` (their zoo entries'
+``"lane_change"``), the MinAtar ids ``proxy=<name>`` of :data:`~sb3_icopro.envs.minatar.MINATAR_PROXIES` (default
+``"score"``); the benchmark's Atari ids are the game's own env, to be wrapped by ``AtariProxyWrapper`` (their zoo entries'
 ``env_wrapper``)."""
 
 
