@@ -103,3 +103,28 @@ class EgoAttentionExtractor(BaseFeaturesExtractor):
         ego = embedded[:, :1]
         attended, _ = self.attention(ego, embedded, embedded, key_padding_mask=absent, need_weights=False)
         return th.cat([ego, attended], dim=2).flatten(1)
+
+
+class MinAtarCNN(BaseFeaturesExtractor):
+    """The network of MinAtar's DQN baseline (Young and Tian 2019): one 3x3 convolution with 16 filters, stride 1,
+    and one 128-unit layer; the Q-values are a linear layer on top (``net_arch=[]``).
+
+    :param observation_space: a MinAtar grid, channel-first ``(C, H, W)`` with values in {0, 1}
+    :param features_dim: units of the last layer
+    :param n_filters: filters of the convolution
+    """
+
+    def __init__(self, observation_space: gym.Space, features_dim: int = 128, n_filters: int = 16) -> None:
+        if not isinstance(observation_space, gym.spaces.Box) or len(observation_space.shape) != 3:
+            raise TypeError(f"MinAtarCNN needs a channel-first (C, H, W) Box grid, got {observation_space}")
+        height, width = observation_space.shape[1:]
+        if height < 3 or width < 3:
+            raise ValueError(f"MinAtarCNN's 3x3 convolution needs a grid of at least 3x3, got {observation_space.shape}")
+        super().__init__(observation_space, features_dim)
+        self.cnn = nn.Sequential(
+            nn.Conv2d(observation_space.shape[0], n_filters, kernel_size=3, stride=1), nn.ReLU(), nn.Flatten()
+        )
+        self.linear = nn.Sequential(nn.Linear(n_filters * (height - 2) * (width - 2), features_dim), nn.ReLU())
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        return self.linear(self.cnn(observations.float()))

@@ -25,6 +25,7 @@ from sb3_icopro.common.corrective.checks import REPLACED_TRAIN_FREQ, ReplacedKey
 from sb3_icopro.common.corrective.propagation import PropagationBatch
 from sb3_icopro.common.diagnostics import LabelFit, action_log_names, action_shares, label_fit
 from sb3_icopro.common.losses import td_loss, td_targets
+from sb3_icopro.common.minatar_policies import MINATAR_POLICY_ALIASES
 from sb3_icopro.common.policies import DUELING_POLICY_ALIASES
 from sb3_icopro.common.query_selection import QuerySelection
 from sb3_icopro.common.recorder import action_names_of
@@ -130,6 +131,7 @@ class CorrectiveDQN(CorrectiveAlgorithm, DQN):
         "CnnPolicy": CnnPolicy,
         "MultiInputPolicy": MultiInputPolicy,
         **DUELING_POLICY_ALIASES,
+        **MINATAR_POLICY_ALIASES,
     }
     replaced_keywords: ClassVar[ReplacedKeywords] = REPLACED_DQN_KEYWORDS
 
