@@ -10,7 +10,15 @@ continuous-action tasks ``pendulum-spin`` (``sb3_icopro/PendulumSpinProxy-v1``) 
 (``sb3_icopro/HighwayContinuousProxy-v0``), true reward, where the labelers' own policies are measured too: the
 expert, and the expert whose action is replaced by a uniformly random one in 30% of the steps (what the ``noisy``
 labeler answers), beside a policy that pursues the proxy (Pendulum) or does nothing.
+MinAtar: ``minatar-<game>`` (``sb3_icopro/MinAtar<Game>Proxy-v1``, true return: the game's score) measures the
+expert, the noisy labeler's policy and a uniformly random one; ``minatar-freeway-no_hit`` and
+``minatar-asterix-survival`` put the misleading proxy on and measure, beside the expert, the policy that proxy
+pays for (the proxy returns are recorded as ``proxy_mean``).
 Episode ``i`` uses seed ``i``. The experts play with ``role="policy"``.
+
+    python benchmarks/expert_scores.py --tasks minatar-asterix minatar-breakout minatar-freeway minatar-seaquest \
+        minatar-space_invaders minatar-freeway-no_hit minatar-asterix-survival \
+        --out benchmarks/results/minatar_experts.json
 """
 
 from __future__ import annotations
@@ -41,19 +49,32 @@ NOISE = 0.3  # the noisy labeler's random_action_prob
 Policy = Callable[[Any, dict[str, Any]], Any]
 
 
-def noisy(policy: Policy, space: gym.spaces.Box, prob: float, seed: int) -> Policy:
+def noisy(policy: Policy, space: gym.spaces.Box | gym.spaces.Discrete, prob: float, seed: int) -> Policy:
     """``policy`` with its action replaced, with probability ``prob``, by one drawn uniformly from ``space``."""
     rng = np.random.default_rng(seed)
 
     def act(observation: Any, info: dict[str, Any]) -> Any:
         if rng.random() < prob:
+            if isinstance(space, gym.spaces.Discrete):
+                return int(rng.integers(space.n))
             return rng.uniform(space.low, space.high).astype(space.dtype)
         return policy(observation, info)
 
     return act
 
 
+def minatar_task(task: str) -> tuple[str, str]:
+    """(game, proxy) of a ``minatar-<game>[-<proxy>]`` task."""
+    game, _, proxy = task.removeprefix("minatar-").partition("-")
+    return game, proxy or "score"
+
+
 def make_env(task: str) -> gym.Env:
+    if task.startswith("minatar-"):
+        from sb3_icopro.envs.minatar import make_minatar_env
+
+        game, proxy = minatar_task(task)
+        return make_minatar_env(game, proxy)
     if task in CONTINUOUS_IDS:
         import sb3_icopro.envs  # registers sb3_icopro/...
 
@@ -81,6 +102,8 @@ def make_env(task: str) -> gym.Env:
 
 def policies(task: str, env: gym.Env) -> dict[str, Policy]:
     """The expert and a trivial baseline for ``task`` (and the noisy labeler's policy, for continuous actions)."""
+    if task.startswith("minatar-"):
+        return minatar_policies(task, env)
     if task in CONTINUOUS_IDS:
         space = env.action_space
         assert isinstance(space, gym.spaces.Box)
@@ -106,6 +129,26 @@ def policies(task: str, env: gym.Env) -> dict[str, Policy]:
         return {"expert": pong.act}
     freeway = FreewayExpert(role="policy")
     return {"expert": freeway.act, "always UP": lambda observation, info: 1}
+
+
+def minatar_policies(task: str, env: gym.Env) -> dict[str, Policy]:
+    """A MinAtar game's expert, with the noisy labeler's policy and a random one; on a misleading proxy, the
+    expert and the policy that proxy pays for."""
+    from sb3_icopro.experts import MINATAR_EXPERTS, AsterixExpert
+
+    game, proxy = minatar_task(task)
+    expert = MINATAR_EXPERTS[game]()
+    space = env.action_space
+    assert isinstance(space, gym.spaces.Discrete)
+    if proxy == "no_hit":
+        return {"expert": expert.act, "proxy-optimal: always NOOP": lambda observation, info: 0}
+    if proxy == "survival":
+        return {"expert": expert.act, "proxy-optimal: dodge only": AsterixExpert(seek_gold=False).act}
+    return {
+        "expert": expert.act,
+        f"noisy {NOISE:.0%}": noisy(expert.act, space, NOISE, seed=0),
+        "random": noisy(expert.act, space, 1.0, seed=0),
+    }
 
 
 def run_episode(env: gym.Env, policy: Policy, seed: int, true_return_key: str | None) -> dict[str, float]:
@@ -154,7 +197,7 @@ def versions() -> dict[str, str]:
     from importlib.metadata import PackageNotFoundError, version
 
     found = {}
-    for package in ("highway-env", "ale-py", "gymnasium", "stable-baselines3"):
+    for package in ("highway-env", "ale-py", "minatar", "gymnasium", "stable-baselines3"):
         try:
             found[package] = version(package)
         except PackageNotFoundError:
@@ -170,6 +213,9 @@ DEFAULT_EPISODES = {
     "freeway": 20,
     "pendulum-spin": 20,
     "highway-continuous": 20,
+    **{f"minatar-{game}": 50 for game in ("asterix", "breakout", "freeway", "seaquest", "space_invaders")},
+    "minatar-freeway-no_hit": 50,
+    "minatar-asterix-survival": 50,
 }
 
 
@@ -186,7 +232,8 @@ def main(argv: list[str] | None = None) -> None:
     for task in args.tasks:
         env = make_env(task)
         n_episodes = args.episodes or DEFAULT_EPISODES[task]
-        key = "true_episode_return" if task == "highway-fast-proxy" or task in CONTINUOUS_IDS else None
+        proxied = task == "highway-fast-proxy" or task in CONTINUOUS_IDS or task.startswith("minatar-")
+        key = "true_episode_return" if proxied else None
         command = "python benchmarks/expert_scores.py " + " ".join(argv if argv is not None else sys.argv[1:])
         results["tasks"][task] = {"command": command.strip(), "date": time.strftime("%Y-%m-%d"), "machine": machine()}
         for name, policy in policies(task, env).items():
