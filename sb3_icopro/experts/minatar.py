@@ -182,23 +182,38 @@ class MinAtarFreewayExpert(MinAtarExpert):
 
 
 class SpaceInvadersExpert(MinAtarExpert):
-    """Dodges the enemy bullets, moves under the nearest column of aliens and fires up it.
+    """Dodges the enemy bullets, moves under the nearest column where a shot would meet an alien and fires.
 
-    Channels: cannon 0 (row 9), aliens 1 (2 and 3 again, by the way they move), friendly bullets 4, enemy bullets
-    5 (they fall a row a step). Actions: NOOP, LEFT, RIGHT, FIRE.
+    A shot climbs a row a step while the block of aliens steps sideways every ``min(aliens left, 12)`` steps (their
+    direction is in channels 2 and 3), so a column is worth firing up when an alien will be in it as the shot gets
+    to its row. Channels: cannon 0 (row 9), aliens 1 (2 when they move left, 3 when right), friendly bullets 4,
+    enemy bullets 5 (they fall a row a step). Actions: NOOP, LEFT, RIGHT, FIRE.
     """
 
     channels = 6
     action_names = ("NOOP", "LEFT", "RIGHT", "FIRE")
     MOVES: ClassVar[tuple[int, ...]] = (0, -1, 1, 0)
 
+    @staticmethod
+    def shot_hits(aliens: np.ndarray, direction: int, column: int) -> bool:
+        """Whether a shot fired now up ``column`` would meet an alien (the block's wall turns aside)."""
+        period = max(1, min(int(aliens.sum()), 12))
+        for row in range(GRID - 2, -1, -1):
+            source = column - direction * ((GRID - 2 - row) // period)
+            if 0 <= source < GRID and aliens[row, source]:
+                return True
+        return False
+
     def grid_values(self, grid: np.ndarray) -> np.ndarray:
         cannon = cells(grid[0])
         position = cannon[0][1] if cannon else GRID // 2
         aliens, enemy_bullets = grid[1], grid[5]
-        columns = np.flatnonzero(aliens.any(axis=0))
-        target = int(columns[np.argmin(np.abs(columns - position))]) if len(columns) else position
-        reloading = bool(grid[4, 5:].any())  # a shot of the last few steps: the cannon cools down 5 steps
+        direction = -1 if grid[2].any() else 1
+        columns = [column for column in range(GRID) if self.shot_hits(aliens, direction, column)]
+        if not columns:
+            columns = np.flatnonzero(aliens.any(axis=0)).tolist() or [position]
+        target = min(columns, key=lambda column: abs(column - position))
+        reloading = bool(grid[4, 4:].any())  # a shot of the last few steps: the cannon cools down 5 steps
         values = np.zeros(4)
         for action, move in enumerate(self.MOVES):
             after = min(max(position + move, 0), GRID - 1)
@@ -207,7 +222,7 @@ class SpaceInvadersExpert(MinAtarExpert):
                 value += DANGER
             elif enemy_bullets[GRID - 3, after]:
                 value += DANGER / 10  # hit next step unless it moves then
-            if action == 3 and aliens[:, position].any() and not reloading:
+            if action == 3 and position in columns and not reloading:
                 value += 2.0
             values[action] = value
         return values
