@@ -71,6 +71,7 @@ SMALL_ICOPRO = dict(
 TINY_ICOPRO = dict(
     steps_per_iteration=60,
     segment_length=10,
+    segment_cut="whole",  # as SMALL_ICOPRO
     queries_per_iteration=2,
     propagation_recent_iterations=2,
     n_steps=3,
