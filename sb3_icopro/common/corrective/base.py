@@ -108,6 +108,9 @@ class CorrectiveAlgorithm(DiagnosticsLogging):
         # Iterations whose train() has run, and labels obtained from queries (not those given up front).
         self.iteration = 0
         self.n_queried_labels = 0
+        self.labeler_names: list[str] = []
+        """The :attr:`~sb3_icopro.labels.types.Labeler.name` (wrappers and their parameters) of every labeler that has
+        answered queries, in the order each was first asked; saved with the model, where the labeler is not."""
 
     # -------------------------------------------------------------------------------------------------- set-up
     def _check_hyperparameters(self) -> None:
@@ -215,6 +218,7 @@ class CorrectiveAlgorithm(DiagnosticsLogging):
             self.logger.record(key, value)
         corrections = self.labeler.label(queries)
         validate_corrections(queries, corrections, action_space=self.action_space)
+        self.record_labeler_name(self.labeler.name)
         if self.label_store is not None:
             self.label_store.record(queries, corrections, labeler_name=self.labeler.name)
         added = self.store_corrections(queries, corrections)
@@ -225,6 +229,11 @@ class CorrectiveAlgorithm(DiagnosticsLogging):
         self.logger.record("labels/all_good_segments", sum(correction.all_good for correction in corrections))
         self.logger.record("labels/skipped_segments", sum(correction.skipped for correction in corrections))
         return added
+
+    def record_labeler_name(self, name: str) -> None:
+        """Add ``name`` to :attr:`labeler_names` unless it is there: a run whose labeler changed keeps each."""
+        if name not in self.labeler_names:
+            self.labeler_names.append(name)
 
     @property
     def label_budget_spent(self) -> bool:
