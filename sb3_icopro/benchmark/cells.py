@@ -3,14 +3,15 @@
     python -m sb3_icopro.benchmark.cells --out tests/data/benchmark_cells.json     # write the snapshot
     python -m sb3_icopro.benchmark.cells --check tests/data/benchmark_cells.json   # compare with it (what the test does)
 
-A cell is one task x algorithm x labeler of the runner's matrix (:mod:`sb3_icopro.benchmark.run`), built as the
-runner builds a run (seed 0, a label
-budget of :data:`BUDGET`), without training it. For each: the model class, its policy, every constructor argument
-with the defaults filled in (classes and functions by their qualified names), and the labeler with its nested
-settings; for the labeler's own policy, the expert and its epsilon. Per task: the training and the evaluation env
-(VecEnv wrappers, the gym wrapper chain and its settings, the spaces, and a fingerprint of a seeded rollout), and
-the env steps, evaluation interval and evaluation episodes of each mode. Per mode: the runs ``--mode <mode>`` makes by
-default. Classes of the benchmark package itself are named by their module within it (``run.EpsilonExpert``).
+A cell is one task x algorithm x labeler of the runner's matrix (:mod:`sb3_icopro.benchmark.run`; the human-error
+labelers with the robustness benchmark's algorithms only, :func:`in_snapshot`), built as the runner builds a run
+(seed 0, a label budget of :data:`BUDGET`), without training it. For each: the model class, its policy, every
+constructor argument with the defaults filled in (classes and functions by their qualified names), and the labeler
+with its nested settings; for the labeler's own policy, the expert and its epsilon. Per task: the training and the
+evaluation env (VecEnv wrappers, the gym wrapper chain and its settings, the spaces, and a fingerprint of a seeded
+rollout), and the env steps, evaluation interval and evaluation episodes of each mode. Per mode: the runs ``--mode
+<mode>`` makes by default. Classes of the benchmark package itself are named by their module within it
+(``run.EpsilonExpert``).
 """
 
 from __future__ import annotations
@@ -32,8 +33,9 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
 
 from sb3_icopro.benchmark import run
+from sb3_icopro.benchmark.human_errors import HUMAN_ERROR_LABELERS, ROBUSTNESS_ALGOS
 from sb3_icopro.benchmark.spec import RunSpec
-from sb3_icopro.benchmark.tasks import LABELER_AS_POLICY, LABELERS, MODES, TASKS, labeler_runs_on
+from sb3_icopro.benchmark.tasks import LABELER_AS_POLICY, LABELERS, MODES, TASKS, labeler_has_policy, labeler_runs_on
 from sb3_icopro.benchmark.variants import ALGORITHMS
 from sb3_icopro.envs import TRUE_REWARD_KEY
 
@@ -214,6 +216,15 @@ def mode_runs() -> dict[str, list[str]]:
     return runs
 
 
+def in_snapshot(algo_name: str, labeler: str) -> bool:
+    """Whether the snapshot holds the cell: every algorithm with every labeler, but the human-error labelers with the
+    robustness benchmark's algorithms only (the runner builds them with any), and the labeler's own policy only of
+    the labelers that have one."""
+    if algo_name == LABELER_AS_POLICY:
+        return labeler_has_policy(labeler)
+    return labeler not in HUMAN_ERROR_LABELERS or algo_name in ROBUSTNESS_ALGOS
+
+
 def snapshot() -> dict[str, Any]:
     tasks: dict[str, Any] = {}
     cells: dict[str, Any] = {}
@@ -231,7 +242,8 @@ def snapshot() -> dict[str, Any]:
         eval_env.close()
         for algo_name in (*(name for name, algo in ALGORITHMS.items() if algo.runs_on(task_name)), LABELER_AS_POLICY):
             for labeler in filter(functools.partial(labeler_runs_on, task=task_name), LABELERS):
-                cells[f"{task_name}/{algo_name}/{labeler}"] = build_cell(task_name, algo_name, labeler, action_space)
+                if in_snapshot(algo_name, labeler):
+                    cells[f"{task_name}/{algo_name}/{labeler}"] = build_cell(task_name, algo_name, labeler, action_space)
     return {"seed": SEED, "budget": BUDGET, "tasks": tasks, "cells": cells, "mode_runs": mode_runs()}
 
 

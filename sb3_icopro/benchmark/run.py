@@ -42,6 +42,7 @@ from sb3_icopro.benchmark.tasks import (
     TASKS,
     action_noise,
     algo_kwargs,
+    labeler_has_policy,
     make_labeler,
     policy_of,
 )
@@ -108,7 +109,12 @@ class GreedyModel:
 
 def labeler_policy(spec: RunSpec, action_space: gym.spaces.Space) -> EpsilonExpert | EpsilonBoxExpert:
     """The labeler's own policy of a run (:data:`LABELER_AS_POLICY`): its task's expert playing (the trained oracle,
-    greedy, for the ``oracle`` labeler), 30% of its actions random for the ``noisy`` labeler."""
+    greedy, for the ``oracle`` labeler), 30% of its actions random for the ``noisy`` labeler.
+
+    :raises ValueError: for a labeler without a policy of its own (a human-error labeler)
+    """
+    if not labeler_has_policy(spec.labeler):
+        raise ValueError(f"The {spec.labeler!r} labeler errs in its answers to queries and has no policy of its own")
     task = TASKS[spec.task]
     if spec.labeler == "oracle":
         algo = ALGOS["icopro-sac" if isinstance(action_space, gym.spaces.Box) else "icopro"]

@@ -6,7 +6,7 @@ import itertools
 import pathlib
 from dataclasses import dataclass
 
-from sb3_icopro.benchmark.tasks import LABELER_AS_POLICY, labeler_runs_on
+from sb3_icopro.benchmark.tasks import LABELER_AS_POLICY, labeler_has_policy, labeler_runs_on
 from sb3_icopro.benchmark.variants import ALGORITHMS
 
 
@@ -43,15 +43,16 @@ def matrix(
     seeds: list[int],
     log_root: str | None = None,
 ) -> list[RunSpec]:
-    """Every run of the matrix; DQN (no labels) once per task and seed, the labeler's own policy once per labeler;
-    an algorithm only on the tasks it runs on (:meth:`~sb3_icopro.benchmark.tasks.Algo.runs_on`)."""
+    """Every run of the matrix; DQN (no labels) once per task and seed, the labeler's own policy once per labeler
+    that has one (:func:`~sb3_icopro.benchmark.tasks.labeler_has_policy`); an algorithm only on the tasks it runs on
+    (:meth:`~sb3_icopro.benchmark.tasks.Algo.runs_on`), a labeler only on those it exists on."""
     specs = []
     for task, algo, labeler, budget, seed in itertools.product(tasks, algos, labelers, budgets, seeds):
         if algo != LABELER_AS_POLICY and not ALGORITHMS[algo].runs_on(task):
             continue
         if algo != LABELER_AS_POLICY and not ALGORITHMS[algo].uses_labels and (labeler != labelers[0] or budget != budgets[0]):
             continue
-        if algo == LABELER_AS_POLICY and budget != budgets[0]:
+        if algo == LABELER_AS_POLICY and (budget != budgets[0] or not labeler_has_policy(labeler)):
             continue
         if not labeler_runs_on(labeler, task):
             continue

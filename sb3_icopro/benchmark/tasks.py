@@ -32,6 +32,7 @@ from stable_baselines3.dqn.policies import DQNPolicy
 
 import sb3_icopro.envs  # noqa: F401  (registers the task ids)
 from sb3_icopro import PVP, PVPTD3, RLIF, DQfD, ICoPro, ICoProSAC
+from sb3_icopro.benchmark.human_errors import HUMAN_ERROR_LABELERS, human_error_runs_on, human_error_spec
 from sb3_icopro.benchmark.paths import ORACLES
 from sb3_icopro.common.policies import DUELING_POLICY_ALIASES
 from sb3_icopro.configs import CONFIG_DIR
@@ -267,7 +268,7 @@ ALGOS: dict[str, Algo] = {
 LABELER_AS_POLICY = "labeler"
 
 
-LABELERS = ("expert", "noisy", "expert-earliest", "expert-3", "expert-all", "oracle")
+LABELERS = ("expert", "noisy", "expert-earliest", "expert-3", "expert-all", "oracle", *HUMAN_ERROR_LABELERS)
 # The trained oracles of the ``oracle`` labeler, by task: SB3 models trained on the task's env with the true reward as
 # the reward. Committed, so that the runs that use them are reproducible.
 ORACLE_CHECKPOINTS = {
@@ -284,8 +285,17 @@ ORACLE_SETTINGS: dict[str, dict[str, Any]] = {
 
 
 def labeler_runs_on(name: str, task: str) -> bool:
-    """Whether the labeler called ``name`` exists on ``task``: the ``oracle`` only where one was trained."""
+    """Whether the labeler called ``name`` exists on ``task``: the ``oracle`` only where one was trained, a
+    human-error labeler only on its imperfection's tasks (:data:`~sb3_icopro.benchmark.human_errors.IMPERFECTIONS`)."""
+    if name in HUMAN_ERROR_LABELERS:
+        return human_error_runs_on(name, task)
     return name != "oracle" or task in ORACLE_CHECKPOINTS
+
+
+def labeler_has_policy(name: str) -> bool:
+    """Whether the labeler called ``name`` has a policy of its own to evaluate (:data:`LABELER_AS_POLICY`): not the
+    human-error labelers, whose errors are in how they answer queries, not in how they would act."""
+    return name not in HUMAN_ERROR_LABELERS
 
 
 def labeler_spec(task: Task, algo: Algo, name: str, action_space: gym.spaces.Space, seed: int) -> dict[str, Any]:
@@ -300,10 +310,14 @@ def labeler_spec(task: Task, algo: Algo, name: str, action_space: gym.spaces.Spa
     per segment (the three largest value gaps); ``expert-all``: the expert correcting every state of a segment where
     it disagrees; ``oracle``: a model trained on the true reward (:data:`ORACLE_CHECKPOINTS`, on the tasks that have
     one) instead of the scripted expert, labelling as :data:`ORACLE_SETTINGS` says (a DQN: one correction per
-    segment where its Q-values differ most, the reference's labeler).
+    segment where its Q-values differ most, the reference's labeler); ``<imperfection>-<level>`` (``late-2``,
+    ``boltzmann-0.1``, ...): ``expert`` erring as people do, on the tasks of its imperfection
+    (:mod:`sb3_icopro.benchmark.human_errors`).
     """
     if name not in LABELERS:
         raise ValueError(f"Unknown labeler {name!r}: expected one of {LABELERS}")
+    if name in HUMAN_ERROR_LABELERS:
+        return human_error_spec(name, task.name, task.entry(algo.config)["labeler"], action_space, seed)
     if not labeler_runs_on(name, task.name):
         raise ValueError(f"No {name!r} labeler on task {task.name!r}: oracles are trained for {sorted(ORACLE_CHECKPOINTS)}")
     if name == "oracle":
