@@ -213,3 +213,7 @@ def test_a_csv_without_the_floor_or_with_other_labelers_is_refused(tmp_path):
     noisy = {**CONSTRUCTED, ("icopro", "noisy"): [1, 2, 3]}
     with pytest.raises(ValueError, match=r"\['noisy'\] are neither 'expert' nor a human-error labeler"):
         robustness.levels(pd.read_csv(constructed_csv(tmp_path / "b.csv", noisy)))
+    frame = pd.read_csv(constructed_csv(tmp_path / "c.csv"))
+    frame.loc[frame["labeler"] == "late-4", "budget"] = 1000
+    with pytest.raises(ValueError, match=r"\['cartpole-zero'\] have runs of several label budgets"):
+        robustness.levels(frame)

@@ -38,9 +38,13 @@ def levels(frame: pd.DataFrame) -> pd.DataFrame:
     measured with that algorithm on that task (one level above 0 at least).
 
     :param frame: a matrix CSV's rows
-    :raises ValueError: when a run's labeler is neither ``expert`` nor a human-error labeler
+    :raises ValueError: when a run's labeler is neither ``expert`` nor a human-error labeler, or a task's runs have
+        several label budgets (which the levels would pool)
     """
     runs = final_returns(frame)
+    budgets = runs.groupby("task")["budget"].nunique(dropna=False)
+    if (budgets > 1).any():
+        raise ValueError(f"Tasks {sorted(budgets[budgets > 1].index)} have runs of several label budgets: keep one")
     runs = runs[runs["algo"] != FLOOR]
     unknown = sorted(
         {labeler for labeler in runs["labeler"] if all(level_of(labeler, name) is None for name in IMPERFECTIONS)}
