@@ -48,7 +48,7 @@ from sb3_icopro.common.labeled_buffer import LabeledBuffer
 from sb3_icopro.common.query_selection import QuerySelection, QuerySelector, SegmentSelection, make_selector, select_segments
 from sb3_icopro.common.recorder import IterationRecorder
 from sb3_icopro.common.replay import transitions_at
-from sb3_icopro.common.segments import Segment, SegmentAlignment
+from sb3_icopro.common.segments import Segment, SegmentAlignment, SegmentCut
 from sb3_icopro.labels.types import Correction, Labeler, LabelSink, Query, validate_corrections
 
 SelfCorrectiveAlgorithm = TypeVar("SelfCorrectiveAlgorithm", bound="CorrectiveAlgorithm")
@@ -79,6 +79,7 @@ class CorrectiveAlgorithm(DiagnosticsLogging):
         steps_per_iteration: int | None,
         segment_length: int,
         segment_alignment: SegmentAlignment,
+        segment_cut: SegmentCut,
         queries_per_iteration: int,
         query_selection: QuerySelection,
         max_labels: int | None,
@@ -99,6 +100,7 @@ class CorrectiveAlgorithm(DiagnosticsLogging):
         self.steps_per_iteration = steps_per_iteration
         self.segment_length = segment_length
         self.segment_alignment = segment_alignment
+        self.segment_cut = segment_cut
         self.queries_per_iteration = queries_per_iteration
         self.query_selection = query_selection
         self.max_labels = max_labels
@@ -108,6 +110,9 @@ class CorrectiveAlgorithm(DiagnosticsLogging):
         # Iterations whose train() has run, and labels obtained from queries (not those given up front).
         self.iteration = 0
         self.n_queried_labels = 0
+        self.labeler_names: list[str] = []
+        """The :attr:`~sb3_icopro.labels.types.Labeler.name` (wrappers and their parameters) of every labeler that has
+        answered queries, in the order each was first asked; saved with the model, where the labeler is not."""
 
     # -------------------------------------------------------------------------------------------------- set-up
     def _check_hyperparameters(self) -> None:
@@ -215,6 +220,7 @@ class CorrectiveAlgorithm(DiagnosticsLogging):
             self.logger.record(key, value)
         corrections = self.labeler.label(queries)
         validate_corrections(queries, corrections, action_space=self.action_space)
+        self.record_labeler_name(self.labeler.name)
         if self.label_store is not None:
             self.label_store.record(queries, corrections, labeler_name=self.labeler.name)
         added = self.store_corrections(queries, corrections)
@@ -225,6 +231,11 @@ class CorrectiveAlgorithm(DiagnosticsLogging):
         self.logger.record("labels/all_good_segments", sum(correction.all_good for correction in corrections))
         self.logger.record("labels/skipped_segments", sum(correction.skipped for correction in corrections))
         return added
+
+    def record_labeler_name(self, name: str) -> None:
+        """Add ``name`` to :attr:`labeler_names` unless it is there: a run whose labeler changed keeps each."""
+        if name not in self.labeler_names:
+            self.labeler_names.append(name)
 
     @property
     def label_budget_spent(self) -> bool:
@@ -241,6 +252,7 @@ class CorrectiveAlgorithm(DiagnosticsLogging):
             steps_per_env=self.train_freq.frequency,
             segment_length=self.segment_length,
             segment_alignment=self.segment_alignment,
+            segment_cut=self.segment_cut,
             stored_actions=self.stored_actions,
             env=self.env,
             action_space=self.action_space,
