@@ -385,8 +385,8 @@ def test_every_cell_builds_what_the_snapshot_says():
     tests/data/benchmark_cells.json`` and say why in the commit. In a process of its own: importing rl-zoo3, as other
     tests do, replaces gymnasium's TimeLimit, which the benchmark's envs never had."""
     snapshot = pathlib.Path(__file__).parent / "data" / "benchmark_cells.json"
-    assert len(json.loads(snapshot.read_text())["cells"]) == 822
-    assert "all 822 cells as in" in run("-m", "sb3_icopro.benchmark.cells", "--check", str(snapshot))
+    assert len(json.loads(snapshot.read_text())["cells"]) == 874
+    assert "all 874 cells as in" in run("-m", "sb3_icopro.benchmark.cells", "--check", str(snapshot))
 
 
 # ------------------------------------------------------------------------- the same runs through the command line

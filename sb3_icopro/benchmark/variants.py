@@ -7,8 +7,6 @@ not in the headline registry (:data:`~sb3_icopro.benchmark.tasks.ALGOS`); the ru
 
 from __future__ import annotations
 
-from typing import Any
-
 from stable_baselines3 import DQN
 
 from sb3_icopro import ICoPro, ICoProSAC
@@ -21,14 +19,6 @@ HIGHWAY_TASKS = ("highway-fast", "highway-fast-20k")
 # As a zoo entry would say it (a spec: built by algo_kwargs, and by sb3_icopro.train from -params).
 EGO_ATTENTION_POLICY_KWARGS = {
     "features_extractor_class": {"class": "sb3_icopro.common.torch_layers.EgoAttentionExtractor", "call": False}
-}
-
-# One-change probes of the incremental finetune schedule (docs/results/cost.md, "The finetune phase").
-INCREMENTAL_FINETUNE_PROBES: dict[str, dict[str, Any]] = {
-    "patience-3": {"finetune_patience": 3},
-    "10-passes": {"finetune_max_passes": 10},
-    "100-passes": {"finetune_max_passes": 100},
-    "lr-1e-4": {"finetune_learning_rate": 1e-4},
 }
 
 # Variants of ICoPro (and, with the attention network, of labels-only and DQN) on the discrete tasks.
@@ -54,14 +44,9 @@ DISCRETE_VARIANTS: dict[str, Algo] = {
     # Corrections get half the label losses' weight, however many "all good" labels there are.
     "icopro-balanced": Algo(ICoPro, "icopro", {"correction_share": 0.5}),
     # The incremental finetune schedule (at its learning rate 1e-3 unless the entry sets one) against the reference
-    # default, and one-change probes of it (docs/results/cost.md, "The finetune phase").
+    # default (docs/results/cost.md, "The finetune phase").
     "icopro-ft-incremental": Algo(ICoPro, "icopro", {"finetune_schedule": "incremental"}),
     "icopro-balanced-ft-incremental": Algo(ICoPro, "icopro", {"correction_share": 0.5, "finetune_schedule": "incremental"}),
-    **{
-        f"icopro-ft-incremental-{name}": Algo(ICoPro, "icopro", {"finetune_schedule": "incremental", **overrides})
-        for name, overrides in INCREMENTAL_FINETUNE_PROBES.items()
-    },
-    "icopro-ft-reference-lr-1e-3": Algo(ICoPro, "icopro", {"finetune_learning_rate": 1e-3}),
     # The task's settings, its queries chosen by a selector's score (and a uniform share).
     **{
         f"icopro-{name.replace('_', '-')}": Algo(ICoPro, "icopro", {"query_selection": f"{name}+uniform"})
@@ -71,8 +56,6 @@ DISCRETE_VARIANTS: dict[str, Algo] = {
 
 # Variants of ICoProSAC on the continuous tasks.
 CONTINUOUS_VARIANTS: dict[str, Algo] = {
-    # The incremental finetune schedule against the reference default.
-    "icopro-sac-ft-incremental": Algo(ICoProSAC, "icopro_sac", {"finetune_schedule": "incremental"}, continuous=True),
     # One gradient step per env step in the propagation phase (SAC's own rate) instead of one pass over the recent
     # transitions (ICoPro's reference).
     "icopro-sac-sac-steps": Algo(ICoProSAC, "icopro_sac", {"gradient_steps": 1000}, continuous=True),
