@@ -57,7 +57,17 @@ def test_learn_runs_every_phase_and_logs_it(recording_logger):
 @pytest.mark.parametrize(
     ("flags", "absent"),
     [
-        ({"use_finetune": False}, {"train/finetune_loss", "train/finetune_accuracy", "train/finetune_epochs"}),
+        (
+            {"use_finetune": False},
+            {
+                "train/finetune_loss",
+                "train/finetune_accuracy",
+                "train/finetune_epochs",
+                "train/finetune_updates",
+                "train/finetune_new_labels",
+                "train/finetune_seconds",
+            },
+        ),
         ({"use_pseudo_labels": False}, {"train/pseudo_label_margin_loss"}),
         ({"use_td": False}, {"train/td_loss", "train/td_n_step_loss"}),
         ({"n_steps": 1}, {"train/td_n_step_loss"}),

@@ -4,7 +4,7 @@
     python benchmarks/studies/finetune_cost.py \\
         --run cartpole-zero reference $L/cartpole-zero_icopro-ft-reference_expert_500_0 \\
         --run cartpole-zero incremental $L/cartpole-zero_icopro_expert_500_0 \\
-        --out docs/images/finetune_cost.png --table benchmarks/studies/results/finetune_cost.md
+        --out docs/images/finetune_cost.png --table benchmarks/studies/results/finetune_cost.csv
 
 Each ``--run TASK SCHEDULE FOLDER`` names a run's log folder (its ``progress.csv``). Per iteration it reads the labels
 held (``labels/total``), the finetune updates (the step of ``train/finetune_n_updates``, which every version of the
@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--run", nargs=3, action="append", required=True, metavar=("TASK", "SCHEDULE", "FOLDER"))
     parser.add_argument("--out", type=pathlib.Path, required=True, help="the figure (PNG)")
-    parser.add_argument("--table", type=pathlib.Path, default=None, help="a markdown table of each run's totals")
+    parser.add_argument("--table", type=pathlib.Path, default=None, help="a CSV of each run's totals")
     args = parser.parse_args(argv)
     runs = [(task, schedule, pathlib.Path(folder)) for task, schedule, folder in args.run]
     table = summary(runs)
@@ -103,7 +103,7 @@ def main(argv: list[str] | None = None) -> None:
     plot(runs, args.out)
     if args.table is not None:
         args.table.parent.mkdir(parents=True, exist_ok=True)
-        args.table.write_text(table.to_markdown(index=False) + "\n")
+        table.to_csv(args.table, index=False)
 
 
 if __name__ == "__main__":
