@@ -43,6 +43,10 @@ DISCRETE_VARIANTS: dict[str, Algo] = {
     },
     # Corrections get half the label losses' weight, however many "all good" labels there are.
     "icopro-balanced": Algo(ICoPro, "icopro", {"correction_share": 0.5}),
+    # The incremental finetune schedule (at its learning rate 1e-3 unless the entry sets one) against the reference
+    # default (docs/results/cost.md, "The finetune phase").
+    "icopro-ft-incremental": Algo(ICoPro, "icopro", {"finetune_schedule": "incremental"}),
+    "icopro-balanced-ft-incremental": Algo(ICoPro, "icopro", {"correction_share": 0.5, "finetune_schedule": "incremental"}),
     # The task's settings, its queries chosen by a selector's score (and a uniform share).
     **{
         f"icopro-{name.replace('_', '-')}": Algo(ICoPro, "icopro", {"query_selection": f"{name}+uniform"})
