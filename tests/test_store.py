@@ -36,6 +36,7 @@ from sb3_icopro.labelers import (
     load_labels,
 )
 from sb3_icopro.labelers.store import SCHEMA_NAME, SCHEMA_VERSION
+from sb3_icopro.labels.journal import journal_path
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent / "data"))
 from record_selection_fixtures import STORE_ANSWERS, store_queries
@@ -299,8 +300,11 @@ def test_damaged_action_vectors_are_reported_and_salvage_keeps_the_intact_ones(t
     connection.execute("UPDATE answers SET action_shape = '[1, 2]' WHERE segment_index = 3 AND iteration = 1")
     connection.commit()
     connection.close()
-    with LabelStore(path) as store, pytest.raises(LabelStoreCorruptError, match=r"answer 4 .* fails its checksum"):
-        list(store.answers())
+    with pytest.raises(LabelStoreCorruptError, match=r"answer 4 \(run 'r', iteration 1, segment 3\).* checksum.*salvage"):
+        LabelStore(path)
+    whole = LabelStore.salvage(path, tmp_path / "whole.sqlite")
+    assert (whole.answers, whole.dropped, whole.held) == (5, 0, 5)  # the journal holds answer 4 intact
+    journal_path(path).unlink()
     report = LabelStore.salvage(path, tmp_path / "salvaged.sqlite")
     assert (report.answers, report.dropped, report.lost_queries) == (4, 1, (("r", 1, 3),))
     with LabelStore(tmp_path / "salvaged.sqlite") as salvaged:
@@ -326,8 +330,9 @@ def test_selection_is_stored_with_each_answer_and_survives_salvage(tmp_path):
     connection.execute("UPDATE answers SET selection_score = 0.5 WHERE segment_index = 0")
     connection.commit()
     connection.close()
-    with LabelStore(path) as store, pytest.raises(LabelStoreCorruptError, match=r"answer 1 .* fails its checksum"):
-        list(store.answers())
+    with pytest.raises(LabelStoreCorruptError, match=r"answer 1 .* fails its checksum"):
+        LabelStore(path)
+    journal_path(path).unlink()
     report = LabelStore.salvage(path, tmp_path / "salvaged.sqlite")
     assert (report.answers, report.dropped) == (4, 1)
     with LabelStore(tmp_path / "salvaged.sqlite") as salvaged:
@@ -349,6 +354,7 @@ def test_damage_inside_rows_is_found_never_returned(tmp_path):
         flipped[int(rng.integers(len(data)))] ^= 1 << int(rng.integers(8))
         damaged = tmp_path / "flipped.sqlite"
         damaged.write_bytes(bytes(flipped))
+        shutil.copyfile(journal_path(path), journal_path(damaged))
         try:
             with LabelStore(damaged) as store:
                 got = [(lb.step, lb.action, lb.observation.tobytes(), lb.created_at) for lb in store.labels()]
@@ -371,8 +377,10 @@ def test_salvage_copies_what_is_intact(tmp_path):
     connection.execute("UPDATE observations SET data = zeroblob(length(data)) WHERE label_id = ?", (victim,))
     connection.commit()
     connection.close()
-    with LabelStore(path) as store, pytest.raises(LabelStoreCorruptError, match=f"label {victim} fails its checksum|of label"):
-        list(store.labels())
+    with pytest.raises(LabelStoreCorruptError, match=f"answer 2 .*an observation of label {victim} fails its checksum"):
+        LabelStore(path)
+    assert LabelStore.salvage(path, tmp_path / "whole.sqlite").answers == 12  # from the journal
+    journal_path(path).unlink()
     report = LabelStore.salvage(path, tmp_path / "salvaged.sqlite")
     assert (report.answers, report.dropped, report.pages_missing) == (11, 1, 0)
     assert report.lost_queries == (("r", 1, 1),)  # the answer with the zeroed observation
@@ -448,7 +456,7 @@ def test_salvage_recovers_every_answer_lying_in_the_whole_pages_of_a_truncated_s
         assert report.lost_queries == tuple(sorted(("r", *key) for key in set(original) - intact))
         figures[name] = report.answers
     print(f"salvage of 60 answers in {len(data) // page} pages, answers recovered per cut: {figures}")
-    (tmp_path / "header.sqlite").write_bytes(data[:50])
+    (tmp_path / "header.sqlite").write_bytes(data[:4000])
     with pytest.raises(LabelStoreCorruptError, match="nothing to salvage"):
         LabelStore.salvage(tmp_path / "header.sqlite", tmp_path / "nothing.sqlite")
     assert figures["1 byte"] >= 55 and figures["10 pages"] > 0

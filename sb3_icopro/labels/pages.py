@@ -35,11 +35,15 @@ class Row:
     :param page: the page it was read from (1-based)
     :param rowid: its rowid (an ``INTEGER PRIMARY KEY`` column is stored as NULL and holds this value)
     :param values: the record's values, in column order
+    :param cell: where the cell starts in its page (bytes)
+    :param cell_end: where its part on this page ends (its overflow pages aside)
     """
 
     page: int
     rowid: int
     values: tuple[Value, ...]
+    cell: int = 0
+    cell_end: int = 0
 
 
 def _varint(data: bytes | mmap.mmap, offset: int) -> tuple[int, int]:
@@ -64,18 +68,25 @@ class SQLitePages:
     :raises PageFormatError: when it does not start with an SQLite header
     """
 
-    def __init__(self, path: str | pathlib.Path) -> None:
+    def __init__(self, path: str | pathlib.Path, page_size_if_damaged: int | None = None) -> None:
         self.path = pathlib.Path(path)
         with open(self.path, "rb") as file:
             header = file.read(100)
-            if len(header) < 100 or not header.startswith(HEADER):
-                raise PageFormatError(f"{self.path} is not an SQLite database")
             size = self.path.stat().st_size
+            intact = len(header) == 100 and header.startswith(HEADER)
+            if not intact and page_size_if_damaged is None:
+                raise PageFormatError(f"{self.path} is not an SQLite database")
+            if size == 0:
+                raise PageFormatError(f"{self.path} is empty")
             self._data = mmap.mmap(file.fileno(), size, access=mmap.ACCESS_READ)
-        page_size = struct.unpack(">H", header[16:18])[0]
+        page_size = struct.unpack(">H", header[16:18])[0] if intact else 0
         self.page_size = 65536 if page_size == 1 else page_size
-        if self.page_size < 512 or self.page_size & (self.page_size - 1):
-            raise PageFormatError(f"{self.path}: page size {self.page_size} in the header is not a power of two >= 512")
+        self.header_damaged = not intact or self.page_size < 512 or bool(self.page_size & (self.page_size - 1))
+        """The header is not an SQLite header: pages are read as ``page_size_if_damaged`` bytes, none as free."""
+        if self.header_damaged:
+            if page_size_if_damaged is None:
+                raise PageFormatError(f"{self.path}: page size {self.page_size} in the header is not a power of two >= 512")
+            self.page_size, header = page_size_if_damaged, bytes(100)
         self.usable_size = self.page_size - header[20]
         self.encoding = _ENCODINGS.get(struct.unpack(">I", header[56:60])[0], "utf-8")
         self.n_pages = size // self.page_size
@@ -124,15 +135,17 @@ class SQLitePages:
     # ----------------------------------------------------------------------------------------------- rows
     def rows(self) -> Iterator[Row]:
         """Every readable row of every table-leaf page not on the freelist, page after page."""
-        for number, data, offset in self._cells((_TABLE_LEAF,)):
+        for number, data, cell in self._cells((_TABLE_LEAF,)):
             try:
-                size, offset = _varint(data, offset)
+                size, offset = _varint(data, cell)
                 rowid, offset = _varint(data, offset)
                 values = self._payload(data, offset, size, index=False)
             except (PageFormatError, struct.error, UnicodeDecodeError):
                 self.n_bad_cells += 1
                 continue
-            yield Row(number, rowid - (1 << 64) if rowid >= 1 << 63 else rowid, values)
+            local = self._local(size, index=False)
+            end = offset + local + (4 if local < size else 0)
+            yield Row(number, rowid - (1 << 64) if rowid >= 1 << 63 else rowid, values, cell, end)
 
     def index_entries(self) -> Iterator[tuple[Value, ...]]:
         """The records of every index page (leaf or interior) not on the freelist: indexed values, then rowid."""
@@ -169,19 +182,23 @@ class SQLitePages:
                     continue
                 yield number, data, offset
 
+    def _local(self, size: int, index: bool) -> int:
+        """How many bytes of a ``size``-byte payload lie on the cell's own page (the rest overflows)."""
+        usable = self.usable_size
+        max_local = (usable - 12) * 64 // 255 - 23 if index else usable - 35
+        if size <= max_local:
+            return size
+        min_local = (usable - 12) * 32 // 255 - 23
+        local = min_local + (size - min_local) % (usable - 4)
+        return local if local <= max_local else min_local
+
     def _payload(self, data: bytes, offset: int, size: int, index: bool) -> tuple[Value, ...]:
         """The record of a cell whose ``size``-byte payload starts at ``offset``, following its overflow chain.
 
         :raises PageFormatError: when the cell or its chain does not parse (the caller passes it over)
         """
         usable = self.usable_size
-        max_local = (usable - 12) * 64 // 255 - 23 if index else usable - 35
-        if size <= max_local:
-            local = size
-        else:
-            min_local = (usable - 12) * 32 // 255 - 23
-            local = min_local + (size - min_local) % (usable - 4)
-            local = local if local <= max_local else min_local
+        local = self._local(size, index)
         if offset + local + (4 if local < size else 0) > usable:
             raise PageFormatError("a cell runs past the end of its page")
         payload = bytearray(data[offset : offset + local])

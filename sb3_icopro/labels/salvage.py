@@ -13,6 +13,7 @@ The answers are written by the store that :meth:`~sb3_icopro.labels.store.LabelS
 from __future__ import annotations
 
 import contextlib
+import itertools
 import logging
 import pathlib
 import shutil
@@ -25,6 +26,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from sb3_icopro.labels.journal import journal_path, scan
 from sb3_icopro.labels.pages import PageFormatError, SQLitePages, Value
 from sb3_icopro.labels.rows import RowError, checksum, decode_observations, row_forms, verified_answer
 from sb3_icopro.labels.types import Correction, Observation, Query
@@ -35,8 +37,14 @@ logger = logging.getLogger(__name__)
 class SalvageWriter(Protocol):
     """What writes the salvaged answers of one run (a :class:`~sb3_icopro.labels.store.LabelStore`)."""
 
-    def record(self, queries: Sequence[Query], corrections: Sequence[Correction], labeler_name: str) -> None:
-        """Store the answers to ``queries``."""
+    def record(
+        self,
+        queries: Sequence[Query],
+        corrections: Sequence[Correction],
+        labeler_name: str,
+        created_at: Sequence[float] | None = None,
+    ) -> None:
+        """Store the answers to ``queries``, answered at the times ``created_at``."""
 
     def close(self) -> None:
         """Close the file."""
@@ -44,6 +52,9 @@ class SalvageWriter(Protocol):
 
 Row = tuple[Any, ...]
 """A row's values, of the types its table's shape says."""
+Key = tuple[str, int, int]
+DEFAULT_PAGE_SIZE = 4096
+"""SQLite's page size, assumed where the header that says it is damaged (a wrong guess finds no intact row)."""
 
 
 class _Damaged(ValueError):
@@ -65,16 +76,20 @@ def _table_of(values: tuple[Value, ...]) -> tuple[str, tuple[Any, ...]] | None:
 
 @dataclass(frozen=True)
 class SalvageReport:
-    """What :meth:`~sb3_icopro.labels.store.LabelStore.salvage` copied.
+    """What :meth:`~sb3_icopro.labels.store.LabelStore.salvage` copied, and what it could not: ``answers + dropped ==
+    held``.
 
     :param answers: answers copied whole into the new store
-    :param dropped: answers known to have been in the file and not copied; a lower bound, since an answer whose
-        every trace (its row, its labels, its index entry) was on lost pages leaves nothing to count
+    :param dropped: answers the store held that were not copied
     :param labels: labels copied
     :param pages: whole pages read
     :param pages_missing: pages the file's header names that the file does not hold
     :param lost_queries: (run id, iteration, segment index) of the dropped answers whose query is still known:
         ask these again
+    :param held: answers the store held: the count its journal's header keeps, or (when that header is lost) the
+        highest answer id found anywhere
+    :param unnamed: dropped answers whose query is not known (``dropped - len(lost_queries)``)
+    :param journal_records: intact records read from the answer journal
     """
 
     answers: int
@@ -83,11 +98,15 @@ class SalvageReport:
     pages: int
     pages_missing: int
     lost_queries: tuple[tuple[str, int, int], ...]
+    held: int = 0
+    unnamed: int = 0
+    journal_records: int = 0
 
     def __str__(self) -> str:
         return (
-            f"{self.answers} answers ({self.labels} labels) copied, {self.dropped} dropped; "
-            f"{self.pages} whole pages read, {self.pages_missing} missing"
+            f"{self.answers} of {self.held} answers ({self.labels} labels) copied, {self.dropped} dropped "
+            f"({len(self.lost_queries)} to ask again, {self.unnamed} unknown); {self.pages} whole pages read, "
+            f"{self.pages_missing} missing; {self.journal_records} journal records read"
         )
 
 
@@ -101,77 +120,135 @@ def _answer_key(entry: tuple[Value, ...]) -> tuple[int, tuple[str, int, int]] | 
     return None
 
 
+@dataclass
+class _Source:
+    """Rows of one source (the database's pages, or the journal), by table."""
+
+    answers: dict[int, Row]
+    labels: dict[int, Row]
+    observations: list[Row]
+
+    def intact(self, source: pathlib.Path) -> dict[int, tuple[Query, Correction, str, float]]:
+        """(query, answer, labeler, time) of every answer whose rows are all here and intact, by answer id."""
+        labels_of: dict[int, dict[int, tuple[int, Row]]] = {}
+        for label_id, values in self.labels.items():
+            labels_of.setdefault(int(values[1]), {})[int(values[2])] = (label_id, values)
+        observations_of: dict[int, dict[str, Row]] = {}
+        for values in self.observations:
+            observations_of.setdefault(int(values[0]), {})[str(values[1])] = values
+        keys_of_run = _observation_keys_by_run(self.answers, self.labels, observations_of)
+        found = {}
+        for answer_id in sorted(self.answers):
+            try:
+                found[answer_id] = _rebuild(
+                    answer_id, self.answers[answer_id], labels_of.get(answer_id, {}), observations_of, keys_of_run
+                )
+            except _Damaged as error:
+                logger.info("salvage %s: answer %d not copied from here: %s", source, answer_id, error)
+        return found
+
+
+def _journal_source(path: pathlib.Path) -> tuple[_Source, int | None, int]:
+    """The rows of the journal ``path`` (none when it is missing), the count its header keeps, its records."""
+    if not path.exists():
+        return _Source({}, {}, []), None, 0
+    found = scan(path)
+    source = _Source({}, {}, [])
+    for _, rows in found.records:
+        source.answers.setdefault(rows.answer_id, rows.answer)
+        source.labels.update((int(label[0]), label) for label in rows.labels)
+        source.observations.extend(rows.observations)
+    return source, found.held, len(found.records)
+
+
+def _page_source(readable: pathlib.Path, source: pathlib.Path) -> tuple[_Source, dict[int, Key], int, int]:
+    """The rows the whole pages of the database hold, the answers its index names, pages read and missing."""
+    try:
+        pages = SQLitePages(readable, page_size_if_damaged=DEFAULT_PAGE_SIZE)
+    except (PageFormatError, OSError) as error:
+        logger.warning("salvage %s: no page of the database can be read (%s)", source, error)
+        return _Source({}, {}, []), {}, 0, 0
+    with pages:
+        rows = _rows_by_table(pages.rows())
+        # The answers' UNIQUE (run_id, iteration, segment_index) index names answers whose rows are gone.
+        indexed = dict(key for entry in pages.index_entries() if (key := _answer_key(entry)) is not None)
+        n_pages, expected = pages.n_pages, pages.expected_pages
+    found = _Source(rows["answers"], rows["labels"], list(rows["observations"].values()))
+    return found, indexed, n_pages, max((expected or 0) - n_pages, 0)
+
+
 def salvage_store(
     source: str | pathlib.Path,
     destination: str | pathlib.Path,
     open_writer: Callable[[pathlib.Path, str], SalvageWriter],
 ) -> SalvageReport:
-    """Copy every intact answer of ``source`` into the new store ``destination``.
+    """Copy every intact answer of ``source`` (its pages and its journal) into the new store ``destination``.
 
-    :param source: the damaged store; only read
+    :param source: the damaged store; only read, and its journal (:func:`~sb3_icopro.labels.journal.journal_path`)
     :param destination: the new store's file
     :param open_writer: opens ``destination`` for writing under a run id (called once per run salvaged)
     :return: what was copied, what was dropped
-    :raises FileExistsError: when ``destination`` exists
-    :raises PageFormatError: when ``source`` is not an SQLite file at all ("nothing to salvage")
+    :raises FileExistsError: when ``destination`` or its journal exists
+    :raises PageFormatError: when neither the file nor its journal holds anything ("nothing to salvage")
     """
     source, destination = pathlib.Path(source), pathlib.Path(destination)
-    if destination.exists():
+    if destination.exists() or journal_path(destination).exists():
         raise FileExistsError(f"{destination} exists: salvage writes a new store")
-    with _without_hot_journal(source) as readable:
-        try:
-            pages = SQLitePages(readable)
-        except PageFormatError as error:
-            raise PageFormatError(f"{source}: nothing to salvage ({error})") from error
-        with pages:
-            rows = _rows_by_table(pages.rows())
-            # The answers' UNIQUE (run_id, iteration, segment_index) index names answers whose rows are gone.
-            indexed = dict(key for entry in pages.index_entries() if (key := _answer_key(entry)) is not None)
-            n_pages, expected = pages.n_pages, pages.expected_pages
-    answers, labels, observations = rows["answers"], rows["labels"], rows["observations"]
-    labels_of: dict[int, dict[int, tuple[int, Row]]] = {}
-    for label_id, values in labels.items():
-        labels_of.setdefault(int(values[1]), {})[int(values[2])] = (label_id, values)
-    observations_of: dict[int, dict[str, Row]] = {}
-    for values in observations.values():
-        observations_of.setdefault(int(values[0]), {})[str(values[1])] = values
-    keys_of_run = _observation_keys_by_run(answers, labels, observations_of)
-
-    copied: set[int] = set()
-    n_labels = 0
-    writers: dict[str, SalvageWriter] = {}
-    try:
-        for answer_id in sorted(answers):
-            try:
-                query, correction, name = _rebuild(
-                    answer_id, answers[answer_id], labels_of.get(answer_id, {}), observations_of, keys_of_run
-                )
-            except _Damaged as error:
-                logger.info("salvage %s: answer %d not copied: %s", source, answer_id, error)
-                continue
-            run_id = str(answers[answer_id][1])
-            if run_id not in writers:
-                writers[run_id] = open_writer(destination, run_id)
-            writers[run_id].record([query], [correction], labeler_name=name)
-            copied.add(answer_id)
-            n_labels += correction.n_labels(len(query))
-    finally:
-        for writer in writers.values():
-            writer.close()
-    # Answer ids run 1, 2, ... (rows are only ever added): the highest id seen says how many there were, at least.
-    known = max([*answers, *(int(values[1]) for values in labels.values()), *indexed, 0])
-    lost = [answer_id for answer_id in range(1, known + 1) if answer_id not in copied]
-    keys = {answer_id: (str(values[1]), int(values[2]), int(values[3])) for answer_id, values in answers.items()}
+    journal, journal_held, n_records = _journal_source(journal_path(source))
+    if source.exists():
+        with _without_hot_journal(source) as readable:
+            pages, indexed, n_pages, pages_missing = _page_source(readable, source)
+    else:
+        pages, indexed, n_pages, pages_missing = _Source({}, {}, []), {}, 0, 0
+    if not n_pages and not n_records:
+        raise PageFormatError(f"{source}: nothing to salvage (no whole page, no answer journal)")
+    # The journal and the pages hold the same answers under the same ids: each is copied once.
+    copies = {**pages.intact(source), **journal.intact(source)}
+    n_labels = _write(copies, [pages, journal], destination, open_writer)
+    # Answer ids run 1, 2, ... (rows are only ever added): the journal's header counts them; else the highest id seen.
+    seen = [*pages.answers, *journal.answers, *(int(v[1]) for v in pages.labels.values()), *indexed]
+    held = journal_held if journal_held is not None and journal_held >= max(seen, default=0) else max(seen, default=0)
+    lost = [answer_id for answer_id in range(1, held + 1) if answer_id not in copies]
+    keys = {i: (str(v[1]), int(v[2]), int(v[3])) for s in (pages, journal) for i, v in s.answers.items()}
+    named = sorted({keys.get(i) or indexed[i] for i in lost if i in keys or i in indexed})
     report = SalvageReport(
-        answers=len(copied),
+        answers=len(copies),
         dropped=len(lost),
         labels=n_labels,
         pages=n_pages,
-        pages_missing=max((expected or 0) - n_pages, 0),
-        lost_queries=tuple(sorted({keys.get(i) or indexed[i] for i in lost if i in keys or i in indexed})),
+        pages_missing=pages_missing,
+        lost_queries=tuple(named),
+        held=held,
+        unnamed=len(lost) - len(named),
+        journal_records=n_records,
     )
     logger.warning("salvage %s -> %s: %s", source, destination, report)
     return report
+
+
+def _write(
+    copies: dict[int, tuple[Query, Correction, str, float]],
+    sources: Sequence[_Source],
+    destination: pathlib.Path,
+    open_writer: Callable[[pathlib.Path, str], SalvageWriter],
+) -> int:
+    """Record ``copies`` in ``destination``, in answer order, a batch per run and labeler; return the labels copied."""
+    run_of = {i: str(v[1]) for s in sources for i, v in s.answers.items() if i in copies}
+    writers: dict[str, SalvageWriter] = {}
+    n_labels = 0
+    try:
+        ordered = sorted(copies)
+        for (run_id, name), group in itertools.groupby(ordered, key=lambda i: (run_of[i], copies[i][2])):
+            batch = [copies[i] for i in group]
+            if run_id not in writers:
+                writers[run_id] = open_writer(destination, run_id)
+            queries, corrections = [b[0] for b in batch], [b[1] for b in batch]
+            writers[run_id].record(queries, corrections, labeler_name=name, created_at=[b[3] for b in batch])
+            n_labels += sum(c.n_labels(len(q)) for q, c in zip(queries, corrections, strict=True))
+    finally:
+        for writer in writers.values():
+            writer.close()
+    return n_labels
 
 
 @contextlib.contextmanager
@@ -237,8 +314,9 @@ def _rebuild(
     labels: dict[int, tuple[int, Row]],
     observations_of: dict[int, dict[str, Row]],
     keys_of_run: dict[str, frozenset[str]],
-) -> tuple[Query, Correction, str]:
-    """The query an answer replied to (observations of its labeled states, others zero), its answer and labeler.
+) -> tuple[Query, Correction, str, float]:
+    """The query an answer replied to (observations of its labeled states, others zero), its answer, labeler and
+    time.
 
     :raises _Damaged: naming what is missing or fails its checksum
     """
@@ -272,7 +350,7 @@ def _rebuild(
         selection_name=answer.selection_name,
         selection_score=answer.selection_score,
     )
-    return query, correction, answer.labeler_name
+    return query, correction, answer.labeler_name, answer.created_at
 
 
 def _observation(label_id: int, rows: dict[str, Row], run_keys: frozenset[str] | None) -> dict[str, np.ndarray]:

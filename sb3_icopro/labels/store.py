@@ -5,16 +5,20 @@ One SQLite file holds the answers of any number of runs. :class:`LabelStore` imp
 each batch of answers (one transaction, ``synchronous=FULL``: :meth:`LabelStore.record` returns only once the
 batch is on disk) after validation and before the labels enter the labeled buffer.
 
-The rows (tables, migrations, checksums, encoding) are :mod:`sb3_icopro.labels.rows`. A file that is truncated,
-damaged or not a label store is reported with :class:`LabelStoreCorruptError`, naming the file, and is never
-modified; :meth:`LabelStore.salvage` copies what is intact into a new file. An intact store of an earlier schema
-version is migrated when it is opened; a store of a later version than this code's is refused.
+Each answer is also appended, whole and self-checking, to the answer journal beside the file
+(``labels.sqlite.answers``, :mod:`sb3_icopro.labels.journal`) before ``record`` returns, so that a file cut at any
+point gives back every answer before the cut. The rows (tables, migrations, checksums, encoding) are
+:mod:`sb3_icopro.labels.rows`. Opening checks the file, every row's checksum and the journal
+(:mod:`sb3_icopro.labels.opening`): a file that is truncated, damaged or not a label store is reported with
+:class:`LabelStoreCorruptError`, naming the file and the damaged answer, and is never modified;
+:meth:`LabelStore.salvage` copies what is intact, from the file and its journal, into a new store. An intact store
+of an earlier schema version is migrated (and journaled) when it is opened; a store of a later version than this
+code's is refused.
 """
 
 from __future__ import annotations
 
 import logging
-import os
 import pathlib
 import sqlite3
 import threading
@@ -26,43 +30,37 @@ from typing import Any
 import numpy as np
 
 from sb3_icopro.labels import writers
+from sb3_icopro.labels.integrity import read_rows
+from sb3_icopro.labels.journal import Journal, journal_path
+from sb3_icopro.labels.opening import (
+    LabelStoreConflictError,
+    LabelStoreCorruptError,
+    LabelStoreError,
+    check_journal,
+    connect,
+    corrupt,
+    create,
+)
 from sb3_icopro.labels.pages import PageFormatError
 from sb3_icopro.labels.rows import (
-    MIGRATIONS,
-    SCHEMA_VERSION,
-    SQLITE_HEADER,
-    TABLES,
     RowError,
     answer_checksum,
     checksum,
-    create_tables,
     decode_observations,
     decode_vectors,
     encode_answer,
     encode_observation,
-    migrate,
-    schema_version,
     verified_answer,
 )
 from sb3_icopro.labels.salvage import SalvageReport, salvage_store
 from sb3_icopro.labels.types import Correction, Query, StoredAnswer, StoredLabel
 from sb3_icopro.labels.writers import InterruptedWrite
 
+__all__ = ["LabelStore", "LabelStoreConflictError", "LabelStoreCorruptError", "LabelStoreError"]
+
 logger = logging.getLogger(__name__)
 
 _ANSWER_EXISTS = "SELECT 1 FROM answers WHERE run_id=? AND iteration=? AND segment_index=?"
-
-
-class LabelStoreError(RuntimeError):
-    """A label store cannot be used as asked."""
-
-
-class LabelStoreCorruptError(LabelStoreError):
-    """The file is truncated, damaged, or not a label store. It has not been modified."""
-
-
-class LabelStoreConflictError(LabelStoreError):
-    """A different answer to the same query (run, iteration, segment) is already stored."""
 
 
 class LabelStore:
@@ -71,7 +69,8 @@ class LabelStore:
     :param path: the store's file; created when missing
     :param run_id: the run that :meth:`record` writes under; ``None`` makes a new one (a random hex id).
         Reuse a run's id to resume it: re-recording an identical answer is a no-op, a different one an error
-    :param verify: run SQLite's ``quick_check`` on opening (a scan of the file) to find damage early
+    :param verify: on opening, run SQLite's ``quick_check`` and check every row's checksum (a scan of the file) to find
+        damage early; the journal is compared with the file either way
     :raises LabelStoreCorruptError: when the file is not an intact label store
     """
 
@@ -79,99 +78,20 @@ class LabelStore:
         self.path = pathlib.Path(path)
         self.run_id = run_id if run_id is not None else uuid.uuid4().hex
         if not self.path.exists():
-            self._create(self.path)
+            create(self.path)
         self._lock = threading.RLock()
-        self._connection = self._open(verify)
+        self._connection = connect(self.path, verify)
+        self.journal = Journal(journal_path(self.path))
+        """The answer journal beside the file (:mod:`sb3_icopro.labels.journal`): each answer again, in order."""
+        try:
+            check_journal(self.path, self._connection, self.journal, verify)
+        except BaseException:
+            self._connection.close()
+            raise
         self._warn_of_interrupted_writes()
 
-    # ------------------------------------------------------------------------------------------- opening, checks
-    @staticmethod
-    def _create(path: pathlib.Path) -> None:
-        """Write an empty store under a temporary name, then rename it: a crash leaves no half-made store."""
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
-        try:
-            connection = sqlite3.connect(tmp, isolation_level=None)
-            try:
-                connection.execute("PRAGMA synchronous=FULL")
-                create_tables(connection)
-            finally:
-                connection.close()
-            with open(tmp, "rb+") as file:
-                os.fsync(file.fileno())
-            if path.exists():  # another process created it meanwhile: keep theirs
-                return
-            os.replace(tmp, path)
-            directory = os.open(path.parent, os.O_RDONLY)
-            try:
-                os.fsync(directory)
-            finally:
-                os.close(directory)
-        finally:
-            tmp.unlink(missing_ok=True)
-
     def _corrupt(self, problem: str) -> LabelStoreCorruptError:
-        return LabelStoreCorruptError(f"{self.path}: {problem}. The file was left as it is; see LabelStore.salvage")
-
-    def _newer(self, version: int) -> LabelStoreError:
-        return LabelStoreError(
-            f"{self.path}: label store schema version {version}, this version of sb3-icopro reads {SCHEMA_VERSION}"
-        )
-
-    def _open(self, verify: bool) -> sqlite3.Connection:
-        with open(self.path, "rb") as file:
-            header = file.read(100)
-        if len(header) < 100 or not header.startswith(SQLITE_HEADER):
-            raise self._corrupt(f"not a label store (not an SQLite database, {self.path.stat().st_size} bytes)")
-        # One connection shared by the threads of this process (e.g. learn() in a thread), serialised by _lock.
-        connection = sqlite3.connect(self.path, isolation_level=None, timeout=30.0, check_same_thread=False)
-        try:
-            connection.execute("PRAGMA journal_mode=DELETE")
-            connection.execute("PRAGMA synchronous=FULL")
-            connection.execute("PRAGMA foreign_keys=ON")
-            # Opening rolls back a transaction a killed writer left half-done (SQLite's hot journal).
-            page_size = connection.execute("PRAGMA page_size").fetchone()[0]
-            page_count = connection.execute("PRAGMA page_count").fetchone()[0]
-            actual = self.path.stat().st_size
-            if page_size * page_count > actual:
-                raise self._corrupt(f"truncated: {actual} bytes, the database needs {page_size * page_count}")
-            if verify:
-                problems = [row[0] for row in connection.execute("PRAGMA quick_check")]
-                if problems != ["ok"]:
-                    raise self._corrupt(f"damaged ({'; '.join(problems[:3])})")
-            tables = {row[0] for row in connection.execute("SELECT name FROM sqlite_master WHERE type='table'")}
-            missing = [table for table in TABLES if table not in tables]
-            if missing:
-                raise self._corrupt(f"not a label store (missing tables {missing})")
-            version = schema_version(connection)
-            if version is None:
-                raise self._corrupt("not a label store (no schema version)")
-            if version in MIGRATIONS:
-                self._migrate(connection)
-            elif version != SCHEMA_VERSION:
-                connection.close()
-                raise self._newer(version)
-        except (sqlite3.DatabaseError, UnicodeDecodeError) as error:
-            connection.close()
-            raise self._corrupt(f"damaged or not a label store ({error})") from error
-        except LabelStoreError:
-            connection.close()
-            raise
-        return connection
-
-    def _migrate(self, connection: sqlite3.Connection) -> None:
-        """Bring a store of an older schema version to :data:`SCHEMA_VERSION`, in one transaction."""
-        try:
-            migrated_from, version = migrate(connection)
-        except sqlite3.OperationalError as error:
-            raise LabelStoreError(
-                f"{self.path}: this label store must be migrated to schema version {SCHEMA_VERSION} and could not be "
-                f"({error}); open it once where it can be written"
-            ) from error
-        if version != SCHEMA_VERSION:
-            raise self._newer(version)
-        if migrated_from != version:
-            logger.info("%s: label store migrated from schema version %d to %d", self.path, migrated_from, version)
+        return corrupt(self.path, problem)
 
     def close(self) -> None:
         """Close the file (answers already recorded are on disk)."""
@@ -202,25 +122,38 @@ class LabelStore:
         return int(row[0]) if row is not None else 0
 
     # --------------------------------------------------------------------------------------------------- writing
-    def record(self, queries: Sequence[Query], corrections: Sequence[Correction], labeler_name: str) -> None:
-        """Store the answers to ``queries`` in one transaction; return once it is on disk.
+    def record(
+        self,
+        queries: Sequence[Query],
+        corrections: Sequence[Correction],
+        labeler_name: str,
+        created_at: Sequence[float] | None = None,
+    ) -> None:
+        """Store the answers to ``queries`` in one transaction, then in the journal; return once both are on disk.
 
         :param queries: the queries that were asked
         :param corrections: one (validated) answer per query
         :param labeler_name: who answered
+        :param created_at: when each was answered (Unix time; default: now). Salvage keeps the original times
         :raises LabelStoreConflictError: when this run already holds a different answer to one of the queries
             (then nothing of the batch is stored)
         """
-        if len(queries) != len(corrections):
+        if len(queries) != len(corrections) or (created_at is not None and len(created_at) != len(queries)):
             raise ValueError(f"{len(queries)} queries but {len(corrections)} answers")
         if not queries:
             return
         note = writers.note(self.run_id, [query.key for query in queries], time.time())
-        with self._lock:
-            self._record_locked(queries, corrections, labeler_name, note)
+        times = [time.time()] * len(queries) if created_at is None else [float(t) for t in created_at]
+        with self._lock, self.journal.locked():
+            self._record_locked(queries, corrections, labeler_name, note, times)
 
     def _record_locked(
-        self, queries: Sequence[Query], corrections: Sequence[Correction], labeler_name: str, note: tuple[Any, ...]
+        self,
+        queries: Sequence[Query],
+        corrections: Sequence[Correction],
+        labeler_name: str,
+        note: tuple[Any, ...],
+        times: Sequence[float],
     ) -> None:
         connection = self._connection
         try:
@@ -230,9 +163,14 @@ class LabelStore:
             ).lastrowid
             connection.execute("BEGIN IMMEDIATE")
             try:
-                now = time.time()
-                for query, correction in zip(queries, corrections, strict=True):
-                    self._insert_answer(query, correction, labeler_name, now)
+                new = [
+                    answer_id
+                    for query, correction, now in zip(queries, corrections, times, strict=True)
+                    if (answer_id := self._insert_answer(query, correction, labeler_name, now)) is not None
+                ]
+                # Read back as SQLite holds them, so that the journal's rows are the database's, byte for byte.
+                journaled = read_rows(connection, new)
+                held = self._count("SELECT MAX(id) FROM answers")
                 connection.execute("DELETE FROM pending_writes WHERE id=?", (pending,))
                 self._clear_resolved_notes()
                 connection.execute("COMMIT")
@@ -243,8 +181,14 @@ class LabelStore:
                 raise
         except sqlite3.DatabaseError as error:
             raise self._corrupt(f"could not write ({error})") from error
+        if journaled:
+            try:
+                self.journal.append(journaled, held)
+            except OSError as error:  # the answers are in the database; the next opening journals them
+                logger.warning("%s: could not append to its answer journal (%s)", self.path, error)
 
-    def _insert_answer(self, query: Query, correction: Correction, labeler_name: str, now: float) -> None:
+    def _insert_answer(self, query: Query, correction: Correction, labeler_name: str, now: float) -> int | None:
+        """Insert one answer's rows; return its id (``None`` when the same answer was stored already)."""
         encoded = encode_answer(query, correction)
         existing = self._connection.execute(
             "SELECT agent_actions, status, corrections, action_shape FROM answers "
@@ -253,7 +197,7 @@ class LabelStore:
         ).fetchone()
         if existing is not None:
             if tuple(existing) == (encoded.agent_actions, encoded.status, encoded.corrections, encoded.action_shape):
-                return  # the same answer again (a resumed run): stored once
+                return None  # the same answer again (a resumed run): stored once
             raise LabelStoreConflictError(
                 f"{self.path}: run {self.run_id!r} already holds a different answer to iteration {query.iteration}, "
                 f"segment {query.segment_index}; record a replayed run under a new run_id"
@@ -269,6 +213,7 @@ class LabelStore:
             "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
             (*answer, answer_checksum(answer, *selection, encoded.action_shape), *selection, encoded.action_shape),
         ).lastrowid
+        assert answer_id is not None  # an INSERT sets it
         observations = query.observations
         items = list(observations.items()) if isinstance(observations, dict) else [("", observations)]
         actions = {int(step): action for step, action in correction.actions.items()}
@@ -286,6 +231,7 @@ class LabelStore:
                     "INSERT INTO observations (label_id, key, dtype, shape, data, checksum) VALUES (?, ?, ?, ?, ?, ?)",
                     (*observation, checksum(*observation)),
                 )
+        return answer_id
 
     # --------------------------------------------------------------------------------------------------- reading
     def runs(self) -> list[str]:
