@@ -10,11 +10,14 @@ journaled. Problems are raised as :class:`Damage`, naming the answer.
 
 from __future__ import annotations
 
+import pathlib
+import re
 import sqlite3
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import Any
 
-from sb3_icopro.labels.journal import AnswerRows, Scan
+from sb3_icopro.labels.journal import ANSWER_COLUMNS, LABEL_COLUMNS, AnswerRows, Scan
+from sb3_icopro.labels.pages import SQLitePages
 from sb3_icopro.labels.rows import RowError, checksum, verified_answer
 
 ANSWER_SQL = (
@@ -24,6 +27,7 @@ ANSWER_SQL = (
 LABEL_SQL = "SELECT id, answer_id, step, agent_action, action, all_good, checksum FROM labels"
 OBSERVATION_SQL = "SELECT label_id, key, dtype, shape, data, checksum FROM observations"
 Key = tuple[str, int, int]
+_CELL = re.compile(r"page (\d+) cell (\d+)")
 
 
 class Damage(ValueError):
@@ -55,20 +59,28 @@ def read_rows(connection: sqlite3.Connection, answer_ids: Iterable[int]) -> list
     return found
 
 
-def _scanned(connection: sqlite3.Connection, sql: str, table: str, what: str) -> Iterator[Sequence[Any]]:
-    """The rows of ``sql``; where SQLite cannot read one, :class:`Damage` naming the rowid after the last good one."""
-    last = None
+def _scanned(
+    connection: sqlite3.Connection, sql: str, table: str, owner: Callable[[Any], set[int]], keys: dict[int, Key]
+) -> Iterator[Any]:
+    """The rows of ``sql``; where SQLite cannot read one, :class:`Damage` naming the answers ``owner`` finds for the
+    rowids around it (``owner(rowid, row before, row after)``)."""
     try:
-        for row in connection.execute(f"{sql} ORDER BY rowid"):
-            last = row
-            yield row
+        yield from connection.execute(f"{sql} ORDER BY rowid")
     except (sqlite3.DatabaseError, UnicodeDecodeError) as error:
-        for (rowid,) in connection.execute(f"SELECT rowid FROM {table} ORDER BY rowid"):
+        rowids = [rowid for (rowid,) in connection.execute(f"SELECT rowid FROM {table} ORDER BY rowid")]
+        rows: list[Any] = []
+        for rowid in rowids:
             try:
-                connection.execute(f"{sql} WHERE rowid=?", (rowid,)).fetchall()
+                rows.append(connection.execute(f"{sql} WHERE rowid=?", (rowid,)).fetchone())
             except (sqlite3.DatabaseError, UnicodeDecodeError):
-                raise Damage(f"{what} row {rowid} cannot be read ({error})") from error
-        raise Damage(f"{what} rows after {last!r:.60} cannot be read ({error})") from error
+                rows.append(None)
+        bad = [index for index, row in enumerate(rows) if row is None] or [len(rows)]
+        index = bad[0]
+        before = rows[index - 1] if index > 0 else None
+        after = next((row for row in rows[index + 1 :] if row is not None), None)
+        answers = sorted(owner((rowids[index] if index < len(rowids) else None, before, after)))
+        who = " or ".join(named(answer_id, keys) for answer_id in answers) or "an answer"
+        raise Damage(f"{who}: a row of its {table} cannot be read ({error})") from error
 
 
 def check_rows(connection: sqlite3.Connection, owners: dict[int, int], keys: dict[int, Key]) -> None:
@@ -80,7 +92,21 @@ def check_rows(connection: sqlite3.Connection, owners: dict[int, int], keys: dic
     """
     steps: dict[int, list[int]] = {}
     keys = dict(keys)
-    for row in _scanned(connection, ANSWER_SQL, "answers", "an answers"):
+
+    def answer_at(around: Any) -> set[int]:
+        rowid, before, after = around
+        return {rowid} if rowid is not None else {row[0] for row in (before, after) if row is not None}
+
+    def owner_of_label(around: Any) -> set[int]:
+        rowid, before, after = around
+        found = {owners[rowid]} if rowid in owners else set()
+        return found or {row[1] for row in (before, after) if row is not None}
+
+    def owner_of_observation(around: Any) -> set[int]:
+        _, before, after = around
+        return {owners.get(row[0], -1) for row in (before, after) if row is not None} - {-1}
+
+    for row in _scanned(connection, ANSWER_SQL, "answers", answer_at, keys):
         answer_id, *values = row
         keys.setdefault(answer_id, (values[0], values[1], values[2]))
         try:
@@ -90,8 +116,12 @@ def check_rows(connection: sqlite3.Connection, owners: dict[int, int], keys: dic
         steps[answer_id] = answer.correction.labeled_steps(len(answer.agent_actions))
     seen: dict[int, list[int]] = {}
     label_answers: dict[int, int] = {}
-    for label_id, answer_id, step, *rest in _scanned(connection, LABEL_SQL, "labels", "a labels"):
-        owner = owners.get(label_id, answer_id)
+    previous = None
+    for label_id, answer_id, step, *rest in _scanned(connection, LABEL_SQL, "labels", owner_of_label, keys):
+        # A label whose ids are damaged is named by the journal, else by the label before it (an answer's labels
+        # are written together).
+        owner = owners.get(label_id, answer_id if isinstance(answer_id, int) else previous)
+        previous = owner
         if checksum(answer_id, step, *rest[:-1]) != rest[-1] or owner != answer_id or answer_id not in steps:
             raise Damage(f"{named(owner, keys)}: its label {label_id} (step {step}) fails its checksum")
         seen.setdefault(answer_id, []).append(step)
@@ -100,7 +130,7 @@ def check_rows(connection: sqlite3.Connection, owners: dict[int, int], keys: dic
         if sorted(seen.get(answer_id, [])) != expected:
             raise Damage(f"{named(answer_id, keys)}: labels of steps {sorted(seen.get(answer_id, []))}, {expected} expected")
     observed: set[int] = set()
-    for row in _scanned(connection, OBSERVATION_SQL, "observations", "an observations"):
+    for row in _scanned(connection, OBSERVATION_SQL, "observations", owner_of_observation, keys):
         label_id = row[0]
         if checksum(*row[:-1]) != row[-1] or label_id not in label_answers:
             owner = label_answers.get(label_id, owners.get(label_id)) if isinstance(label_id, int) else None
@@ -109,6 +139,32 @@ def check_rows(connection: sqlite3.Connection, owners: dict[int, int], keys: dic
     for label_id, answer_id in label_answers.items():
         if label_id not in observed:
             raise Damage(f"{named(answer_id, keys)}: its label {label_id} has lost its observation")
+
+
+def answers_at_cells(path: pathlib.Path, problems: Sequence[str], owners: dict[int, int], keys: dict[int, Key]) -> list[int]:
+    """The answers whose rows lie in the cells that SQLite's ``quick_check`` names ("On tree page 6 cell 20: Rowid
+    85 out of order"): a cell whose rowid was damaged still holds values that name its answer."""
+    cells = {(int(page), int(cell)) for text in problems for page, cell in _CELL.findall(text)}
+    by_key: dict[tuple[Any, ...], int] = {key: answer_id for answer_id, key in keys.items()}
+    found: set[int] = set()
+    if not cells:
+        return []
+    with SQLitePages(path) as pages:
+        counts: dict[int, int] = {}
+        for row in pages.rows():
+            index = counts[row.page] = counts.get(row.page, -1) + 1
+            values = row.values
+            if (row.page, index) not in cells:
+                continue
+            if len(values) == ANSWER_COLUMNS:
+                answer_id = by_key.get((values[1], values[2], values[3]))
+            elif len(values) == LABEL_COLUMNS:
+                answer_id = values[1] if isinstance(values[1], int) else None
+            else:
+                answer_id = owners.get(values[0]) if values and isinstance(values[0], int) else None
+            if answer_id is not None:
+                found.add(answer_id)
+    return sorted(found)
 
 
 def compare(scan: Scan | None, stored: dict[int, Key]) -> list[int]:

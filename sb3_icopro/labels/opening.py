@@ -3,14 +3,16 @@ its answer journal, migrating an earlier schema version; and the errors a store 
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import pathlib
 import sqlite3
 import uuid
 
-from sb3_icopro.labels.integrity import Damage, check_rows, compare, read_rows
-from sb3_icopro.labels.journal import Journal, scan
+from sb3_icopro.labels.integrity import Damage, answers_at_cells, check_rows, compare, named, read_rows
+from sb3_icopro.labels.journal import Journal, Scan, journal_path, scan
+from sb3_icopro.labels.pages import PageFormatError
 from sb3_icopro.labels.rows import MIGRATIONS, SCHEMA_VERSION, SQLITE_HEADER, TABLES, create_tables, migrate, schema_version
 
 logger = logging.getLogger(__name__)
@@ -85,7 +87,7 @@ def connect(path: pathlib.Path, verify: bool) -> sqlite3.Connection:
         if verify:
             problems = [row[0] for row in connection.execute("PRAGMA quick_check")]
             if problems != ["ok"]:
-                raise corrupt(path, f"damaged ({'; '.join(problems[:3])})")
+                raise corrupt(path, f"{_named_damage(path, connection, problems)}damaged ({'; '.join(problems[:3])})")
         tables = {row[0] for row in connection.execute("SELECT name FROM sqlite_master WHERE type='table'")}
         missing = [table for table in TABLES if table not in tables]
         if missing:
@@ -122,6 +124,30 @@ def _migrate(path: pathlib.Path, connection: sqlite3.Connection) -> None:
         logger.info("%s: label store migrated from schema version %d to %d", path, migrated_from, version)
 
 
+def _check_rows(connection: sqlite3.Connection, found: Scan) -> None:
+    """:func:`~sb3_icopro.labels.integrity.check_rows`, naming answers by what the journal ``found`` holds."""
+    keys = {rows.answer_id: rows.key for _, rows in found.records}
+    owners = {label[0]: rows.answer_id for _, rows in found.records for label in rows.labels}
+    check_rows(connection, owners, keys)
+
+
+def _named_damage(path: pathlib.Path, connection: sqlite3.Connection, problems: list[str]) -> str:
+    """Where SQLite finds the file damaged: the damaged answer its rows or the cells of ``problems`` name
+    (``"answer 3 (...): ...; "``), if any."""
+    try:
+        found = scan(journal_path(path))
+        with contextlib.suppress(sqlite3.DatabaseError, UnicodeDecodeError):
+            _check_rows(connection, found)
+        keys = {rows.answer_id: rows.key for _, rows in found.records}
+        owners = {label[0]: rows.answer_id for _, rows in found.records for label in rows.labels}
+        answers = answers_at_cells(path, problems, owners, keys)
+    except Damage as error:
+        return f"{error}; "
+    except (OSError, PageFormatError):
+        return ""
+    return "".join(f"{named(answer_id, keys)}: a row is damaged; " for answer_id in answers)
+
+
 def check_journal(path: pathlib.Path, connection: sqlite3.Connection, journal: Journal, verify: bool) -> None:
     """Check the rows (``verify``) and the journal against the database; journal the answers it lacks."""
     try:
@@ -130,9 +156,7 @@ def check_journal(path: pathlib.Path, connection: sqlite3.Connection, journal: J
             stored = {row[0]: tuple(row[1:]) for row in connection.execute(_KEYS)}
             try:
                 if verify:
-                    keys = {rows.answer_id: rows.key for _, rows in found.records}
-                    owners = {label[0]: rows.answer_id for _, rows in found.records for label in rows.labels}
-                    check_rows(connection, owners, keys)
+                    _check_rows(connection, found)
                 missing = compare(found, stored)
                 if missing or found.torn_tail:
                     rows = read_rows(connection, missing)
