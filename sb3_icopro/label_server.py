@@ -8,7 +8,9 @@ under the run's id, as the run's own page would; a waiting run picks them up, an
 The server listens on 127.0.0.1 unless told otherwise; reach it from another machine through an SSH tunnel
 (``ssh -L 8765:127.0.0.1:8765 <host>``) rather than listening on every interface. The token is taken from the
 ``SB3_ICOPRO_LABEL_TOKEN`` environment variable when set (not a command-line option, which other users can see),
-else made at random, and printed in the URL.
+else made at random. The printed URL carries a single-use code that the page exchanges for the token (a used
+link is dead; the server prints a new one for the next tab). No query string is logged, at any ``--log-level``;
+requests whose ``Host`` is not a loopback name (or ``--host``) are refused.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import uvicorn
 
 from sb3_icopro.cli import add_version_flag
 from sb3_icopro.labels.store import LabelStore, LabelStoreError
+from sb3_icopro.web.access import SessionCodes
 from sb3_icopro.web.app import create_app, new_token
 from sb3_icopro.web.batch import PendingBatch
 from sb3_icopro.web.labeler import DEFAULT_STORE, PENDING_DIR, RUN_FILE, TOKEN_ENV
@@ -108,11 +111,16 @@ def main(argv: Sequence[str] | None = None) -> None:
         action_names=args.action_names,
     )
     token = os.environ.get(TOKEN_ENV) or new_token()
-    app = create_app(state, token)
     sock = bind_socket(args.host, args.port)
     port = sock.getsockname()[1]
+
+    def another_link() -> None:  # each link opens the page once: the next tab gets a new one
+        print(f"Link used; for another tab: {url_of(args.host, port, codes.issue())}", flush=True)
+
+    codes = SessionCodes(token, on_redeem=another_link)
+    app = create_app(state, token, codes=codes, hosts=(args.host,))
     print(f"Run {run_id}, answers in {store_path}{' (read-only)' if args.read_only else ''}", flush=True)
-    print(f"Label at {url_of(args.host, port, token)}", flush=True)
+    print(f"Label at {url_of(args.host, port, codes.issue())}", flush=True)
     if args.host not in (LOCALHOST, "localhost", "::1"):
         print(f"Warning: listening on {args.host}, not only this machine; an SSH tunnel is safer", file=sys.stderr)
     try:

@@ -445,7 +445,10 @@ def test_web_labeler_returns_the_answers_and_skips_what_times_out(tmp_path: path
             assert out["answers"] == [Correction(), Correction(skipped=True), Correction({4: 0})]
             assert web.n_timed_out == 1
             late = client.post("/api/answers", json=answer(2))
-            assert late.status_code == 409 and "skipped" in late.json()["detail"]
+            # Answered after its timeout: "timed out", not "already answered (skipped)"; a late skip is refused alike.
+            assert late.status_code == 409 and "timed out before this answer came" in late.json()["detail"]
+            late_skip = client.post("/api/answers", json={**answer(2), "answer": "skipped"})
+            assert late_skip.status_code == 409 and "timed out" in late_skip.json()["detail"]
             assert client.get("/api/state").json()["batch"] is None
         assert not web.pending_dir.exists()
     with LabelStore(tmp_path / "labels.sqlite", run_id="t") as store:
@@ -557,7 +560,7 @@ def test_label_server_command_line(tmp_path: pathlib.Path) -> None:
             if line.startswith("Label at "):
                 url = line.split()[-1]
                 break
-        assert url.startswith("http://127.0.0.1:") and url.endswith("/?token=cli-token")
+        assert url.startswith("http://127.0.0.1:") and "/?code=" in url and "cli-token" not in url
         base = url.split("/?")[0]
         with httpx.Client(base_url=base, headers={TOKEN_HEADER: "cli-token"}) as client:
             assert client.get("/api/state").json()["batch"]["n_left"] == 1

@@ -2,11 +2,14 @@
 
 Security: every API request (``/api/...``) carries the run's token in an ``X-Label-Token`` header; no token gives
 401, a wrong one 403. The page itself (``/`` and ``/static/...``: the same files for every run, no data) is served
-without one. The printed URL brings the token once, as ``/?token=...``: the page keeps it in the tab's
-``sessionStorage`` (which belongs to this origin, port included), removes it from the address bar, and sends it as
-the header, frames included. No cookie is set: cookies are shared by every port of a host, so another server on
-127.0.0.1 would receive one. Request bodies over ``max_body_bytes`` are refused (413) before they are read whole.
-Bodies are parsed as JSON and checked field by field; nothing from the client is evaluated or unpickled.
+without one. The printed URL carries no token but a single-use code (``/?code=...``, :mod:`sb3_icopro.web.access`):
+the page removes it from the address bar, exchanges it once for the token (``POST /api/session``), keeps the token
+in the tab's ``sessionStorage`` (which belongs to this origin, port included) and sends it as the header, frames
+included. A used code is dead, so history, the saved session and logs hold nothing usable. No cookie is set:
+cookies are shared by every port of a host, so another server on 127.0.0.1 would receive one. A request whose
+``Host`` is not a loopback name (DNS rebinding) is refused with 403. Request bodies over ``max_body_bytes`` are
+refused (413) before they are read whole. Bodies are parsed as JSON and checked field by field; nothing from the
+client is evaluated or unpickled.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from __future__ import annotations
 import json
 import re
 import secrets
+from collections.abc import Iterable
 from importlib import resources
 from typing import Any
 
@@ -27,6 +31,7 @@ except ImportError as error:  # pragma: no cover - depends on the install
     raise ImportError("The web labeler needs FastAPI and uvicorn: pip install 'sb3-icopro[web]'") from error
 
 from sb3_icopro.labels.types import Correction
+from sb3_icopro.web.access import CODE_HEADER, SessionCodes, host_allowed
 from sb3_icopro.web.batch import action_json
 from sb3_icopro.web.state import LabelingState, SubmitError, selection_json
 
@@ -122,25 +127,44 @@ def _refuse_constant(name: str) -> Any:
     raise ValueError(f"{name} is not a number")
 
 
-def create_app(state: LabelingState, token: str, max_body_bytes: int = MAX_BODY_BYTES) -> FastAPI:
+def create_app(
+    state: LabelingState,
+    token: str,
+    max_body_bytes: int = MAX_BODY_BYTES,
+    codes: SessionCodes | None = None,
+    hosts: Iterable[str] = (),
+) -> FastAPI:
     """The app serving ``state``.
 
     :param state: the pending batch and the label store
     :param token: the secret every request must carry
     :param max_body_bytes: larger request bodies are refused with 413
+    :param codes: the single-use codes the page exchanges for ``token`` (default: new ones; see ``app.state.codes``)
+    :param hosts: ``Host`` names accepted beside the loopback ones (the address a server listens on, when it is not
+        a loopback one)
     """
     if not token:
         raise ValueError("The web app needs a non-empty token")
     app = FastAPI(title="sb3-icopro labeling", docs_url=None, redoc_url=None, openapi_url=None)
+    app.state.codes = codes = codes if codes is not None else SessionCodes(token)
+    extra_hosts = tuple(hosts)
 
     @app.middleware("http")
     async def guard(request: Request, call_next: Any) -> Response:
         given = request.headers.get(TOKEN_HEADER)
-        if not request.url.path.startswith("/api/"):  # the page's files: the same for every run
-            response: Response = await call_next(request)
+        if not host_allowed(request.headers.get("host"), extra_hosts):
+            response: Response = JSONResponse(
+                {
+                    "detail": "The Host header does not name this machine (127.0.0.1 or localhost): refused, as a page "
+                    "of another site would send it (DNS rebinding). Open the URL the run printed"
+                },
+                status_code=403,
+            )
+        elif not request.url.path.startswith("/api/") or request.url.path == "/api/session":
+            response = await call_next(request)  # the page's files (the same for every run), the code's exchange
         elif not given:
             response = JSONResponse(
-                {"detail": f"No {TOKEN_HEADER} header: open the URL the run printed, it carries the token (…/?token=...)"},
+                {"detail": f"No {TOKEN_HEADER} header: open the URL the run printed, it brings the token (…/?code=...)"},
                 status_code=401,
             )
         elif not secrets.compare_digest(given.encode(), token.encode()):
@@ -153,6 +177,18 @@ def create_app(state: LabelingState, token: str, max_body_bytes: int = MAX_BODY_
             response.headers.setdefault(name, value)
         response.headers.setdefault("Cache-Control", "no-store")
         return response
+
+    @app.post("/api/session")
+    def session(request: Request) -> JSONResponse:
+        code = request.headers.get(CODE_HEADER, "")
+        found = codes.redeem(code) if code else None
+        if found is None:
+            detail = (
+                "This link was used already (each link opens the page once) or is not this server's. Reload the tab "
+                "that opened it, or use the newest link the run printed"
+            )
+            return JSONResponse({"detail": detail}, status_code=403)
+        return JSONResponse({"token": found})
 
     @app.get("/", response_class=HTMLResponse)
     def index() -> HTMLResponse:

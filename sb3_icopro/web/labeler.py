@@ -14,6 +14,7 @@ from gymnasium import spaces
 
 from sb3_icopro.labels.store import LabelStore
 from sb3_icopro.labels.types import Correction, Labeler, Query, is_continuous
+from sb3_icopro.web.access import SessionCodes
 from sb3_icopro.web.app import MAX_BODY_BYTES, create_app, new_token
 from sb3_icopro.web.batch import PendingBatch, remove_batch
 from sb3_icopro.web.server import LOCALHOST, BackgroundServer, url_of
@@ -127,12 +128,14 @@ class WebLabeler(Labeler):
         self.n_asked = 0
         self.n_answered = 0
         self._token = token or os.environ.get(TOKEN_ENV) or new_token()
+        self._codes = SessionCodes(self._token)
         self._server: BackgroundServer | None = None
         # The page's own connection to the model's file and run (the model may record through another object).
         self._store = LabelStore(self.store_path, run_id=self.run_id)
         try:
             self.state = LabelingState(self._store, max_labels=max_labels, labeler_name=labeler_name)
-            self._server = BackgroundServer(create_app(self.state, self._token, max_body_bytes), host, port).start()
+            app = create_app(self.state, self._token, max_body_bytes, codes=self._codes, hosts=(host,))
+            self._server = BackgroundServer(app, host, port).start()
         except BaseException:
             self._store.close()
             raise
@@ -158,8 +161,9 @@ class WebLabeler(Labeler):
 
     @property
     def url(self) -> str:
-        """The page's address, token included: give it only to the person labeling."""
-        return url_of(self.host, self.port, self._token)
+        """A new address of the page, with a single-use code that brings the token: give it only to the person
+        labeling. Each address opens the page once (a reload of that tab needs none); ask again for another tab."""
+        return url_of(self.host, self.port, self._codes.issue())
 
     @property
     def url_without_token(self) -> str:

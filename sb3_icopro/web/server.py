@@ -9,6 +9,8 @@ from typing import Any
 
 import uvicorn
 
+from sb3_icopro.web.access import hide_query_strings
+
 LOCALHOST = "127.0.0.1"
 
 
@@ -32,15 +34,16 @@ def bind_socket(host: str, port: int) -> socket.socket:
     return sock
 
 
-def url_of(host: str, port: int, token: str | None = None) -> str:
-    """The page's address (with the token as query parameter when given)."""
+def url_of(host: str, port: int, code: str | None = None) -> str:
+    """The page's address (with a single-use code, :class:`~sb3_icopro.web.access.SessionCodes`, when given)."""
     shown = f"[{host}]" if ":" in host else host
-    return f"http://{shown}:{port}/" + (f"?token={token}" if token else "")
+    return f"http://{shown}:{port}/" + (f"?code={code}" if code else "")
 
 
 def uvicorn_config(app: Any, log_level: str = "warning") -> uvicorn.Config:
-    """uvicorn settings for the app: no access log, no lifespan, h11, no server header."""
-    return uvicorn.Config(
+    """uvicorn settings for the app: no access log, no lifespan, h11, no server header; no query string is logged at
+    any level (:func:`~sb3_icopro.web.access.hide_query_strings`)."""
+    config = uvicorn.Config(
         app,
         log_level=log_level,
         access_log=False,
@@ -51,6 +54,8 @@ def uvicorn_config(app: Any, log_level: str = "warning") -> uvicorn.Config:
         server_header=False,
         timeout_graceful_shutdown=2,
     )
+    hide_query_strings()  # after Config, which sets up uvicorn's logging
+    return config
 
 
 class BackgroundServer:

@@ -84,6 +84,7 @@ class LabelingState:
         self.pending_dir = None if pending_dir is None else pathlib.Path(pending_dir)
         self.read_only = read_only
         self.n_timed_out = 0
+        self._timed_out: set[tuple[int, int]] = set()  # (iteration, segment) skipped because the wait timed out
         self._lock = threading.Lock()
         self._changed = threading.Condition(self._lock)
         self._batch: PendingBatch | None = None
@@ -180,6 +181,7 @@ class LabelingState:
                         raise
                     continue  # answered elsewhere meanwhile: pick those answers up and skip the rest
                 self.n_timed_out += len(unanswered)
+                self._timed_out.update(query.key for query in unanswered)
                 self._answers.update({query.segment_index: Correction(skipped=True) for query in unanswered})
                 break
             answers = dict(self._answers)
@@ -341,7 +343,17 @@ class LabelingState:
             self._changed.notify_all()
             return SubmitResult("stored", iteration, segment_index, correction.n_labels(len(query)))
 
+    def _refuse_timed_out(self, iteration: int, segment_index: int) -> None:
+        """A late answer to a query this server skipped when its wait timed out: say so, not 'already answered'."""
+        if (iteration, segment_index) in self._timed_out:
+            raise SubmitError(
+                409,
+                f"Segment {segment_index} of iteration {iteration} timed out before this answer came: the run went on "
+                "without it (recorded as skipped). Not stored",
+            )
+
     def _same_or_conflict(self, query: Query, given: Correction, correction: Correction) -> SubmitResult:
+        self._refuse_timed_out(query.iteration, query.segment_index)
         if given == correction:
             return SubmitResult("already_stored", query.iteration, query.segment_index, correction.n_labels(len(query)))
         raise SubmitError(
@@ -355,6 +367,7 @@ class LabelingState:
         stored = self.store.answer(self.run_id, iteration, segment_index)
         if stored is None:
             raise SubmitError(404, f"No pending query (iteration {iteration}, segment {segment_index})")
+        self._refuse_timed_out(iteration, segment_index)
         if stored.correction == correction:
             return SubmitResult("already_stored", iteration, segment_index, correction.n_labels(len(stored.agent_actions)))
         raise SubmitError(

@@ -1,11 +1,14 @@
 // The labeling page: shows the pending segments, lets a person correct actions, sends the answers.
 // Plain JS, no build step. Everything the server sends is put into the page as text, never as HTML.
-// The run's token arrives once in the URL (?token=...). It is kept in this tab's sessionStorage, which belongs to
-// this origin (port included), and sent as a header: never in a cookie, which every port of the host would receive.
+// The URL brings a single-use code (?code=...), taken out of the address bar at once and exchanged for the run's
+// token (POST /api/session): history, the saved session and logs keep a dead code. The token is kept in this tab's
+// sessionStorage, which belongs to this origin (port included), and sent as a header: never in a cookie, which every
+// port of the host would receive.
 "use strict";
 
 (() => {
   const POLL_MS = 1500;
+  const WAITING = "Every segment of this batch is answered: waiting for the agent's next batch…";
   const TOKEN_KEY = "sb3-icopro-label-token";
   const TOKEN_HEADER = "X-Label-Token";
   const $ = (id) => document.getElementById(id);
@@ -27,12 +30,34 @@
     frames: new Map(),  // frame path -> Promise of an object URL (frames are fetched with the token header)
   };
 
-  const params = new URLSearchParams(location.search);
-  if (params.has("token")) {
-    sessionStorage.setItem(TOKEN_KEY, params.get("token"));
-    history.replaceState(null, "", location.pathname);  // out of the address bar and the history
+  const CODE_HEADER = "X-Label-Code";
+  const code = new URLSearchParams(location.search).get("code");
+  if (location.search) history.replaceState(null, "", location.pathname);  // out of the address bar and the history
+  let token = sessionStorage.getItem(TOKEN_KEY) || "";
+
+  // The code, exchanged once for the token; a tab that has a token already (a reload) keeps it.
+  async function exchange() {
+    if (!code || token) return;
+    try {
+      const response = await fetch("/api/session", {
+        method: "POST", headers: { [CODE_HEADER]: code }, credentials: "omit", cache: "no-store",
+      });
+      if (!response.ok) {
+        refuse(await errorText(response));
+        return;
+      }
+      token = (await response.json()).token;
+      sessionStorage.setItem(TOKEN_KEY, token);
+    } catch (error) {
+      setConnection(false, error);
+    }
   }
-  const token = sessionStorage.getItem(TOKEN_KEY) || "";
+
+  // A tab the server will not serve shows the refusal, and nothing of a run.
+  function refuse(why) {
+    document.body.classList.add("refused");
+    setConnection(false, { status: 403, message: why });
+  }
 
   // ------------------------------------------------------------------------------------------ server calls
   function api(path, options = {}) {
@@ -85,6 +110,9 @@
     const changed = ok !== ui.connected;
     ui.connected = ok;
     ui.refused = !ok && error && (error.status === 401 || error.status === 403) ? error.message : null;
+    document.body.classList.toggle("refused", Boolean(ui.refused));
+    // An old "Stored: ..." line must not stay under a banner that says nothing can be stored.
+    if (!ok && $("message").className === "ok") showMessage("");
     if (ok) ui.lostSince = null;
     else if (!ui.lostSince) ui.lostSince = new Date();
     const el = $("connection");
@@ -135,6 +163,7 @@
     const b = batch();
     if (!b) {
       if (previous) $("idle-text").dataset.finished = String(previous.iteration);
+      if ($("message").textContent.endsWith(WAITING)) showMessage("");  // the idle text says it now
       ui.batchId = null;
       stopPlaying();
       $("segment").hidden = true;
@@ -158,6 +187,7 @@
     }
     renderIdle();
     renderBanner();
+    if (b && b.n_left === 0 && !server.run_finished && !$("message").textContent) showMessage(WAITING, "ok");
     if (server.answers_given !== ui.historyCount) {
       ui.historyCount = server.answers_given;
       loadHistory();
@@ -176,6 +206,7 @@
 
   function timeLeft(s, b) {
     if (!b) return "–";
+    if (b.n_left === 0) return "all answered";
     if (s.mode === "standalone" && !b.asker_running) return "run not running";
     if (!b.open) return s.read_only ? "read-only" : "timed out";
     return b.seconds_left === null ? "no limit" : formatSeconds(b.seconds_left);
@@ -190,7 +221,7 @@
     if (ui.connected === false && s && s.run_finished) {
       [text, kind] = ["Run finished, and its labeling server has stopped: there is nothing more to label.", "finished"];
     } else if (ui.connected === false && ui.refused) {
-      text = `The server refuses this page (${ui.refused}). Open the URL the run printed, with its ?token=...`;
+      text = `The server refuses this page (${ui.refused}). Open the newest URL the run printed (…/?code=...).`;
       kind = "error";
     } else if (ui.connected === false) {
       text = `The labeling server is not reachable (since ${ui.lostSince.toLocaleTimeString()}): nothing can be ` +
@@ -646,9 +677,10 @@
       if (next >= 0 && next !== ui.current) selectSegment(next);
       else renderAnswer();
     }
-    showMessage(result.status === "already_stored"
+    const done = now && now.batch_id === b.batch_id && now.n_left === 0 ? ` ${WAITING}` : "";
+    showMessage((result.status === "already_stored"
       ? `Segment ${q.segment_index} was already stored with this answer.`
-      : `Stored: segment ${q.segment_index}, ${describe(kind, Object.keys(actions).length, q.length)}.`, "ok");
+      : `Stored: segment ${q.segment_index}, ${describe(kind, Object.keys(actions).length, q.length)}.`) + done, "ok");
   }
 
   async function loadHistory() {
@@ -731,8 +763,11 @@
     $("help").hidden = !$("help").hidden;
   }
 
-  if (!token) {
-    setConnection(false, { status: 401, message: "this tab has no token" });
-  }
-  poll();
+  exchange().then(() => {
+    if (!token) {
+      if (!document.body.classList.contains("refused")) refuse("this tab has no token: its link carried no code");
+      return;  // nothing to ask the server for
+    }
+    poll();
+  });
 })();
