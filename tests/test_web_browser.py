@@ -158,8 +158,8 @@ def test_a_person_labels_a_run_by_keyboard(tmp_path: pathlib.Path, chromium: Any
         first, second = queries
         _wait_for_frames(page, first["length"])
 
-        # The token: out of the address bar, in no cookie, and never sent to another server on 127.0.0.1.
-        assert "token=" not in page.url
+        # The code: out of the address bar; the token in no cookie, and never sent to another server on 127.0.0.1.
+        assert "code=" not in page.url and "token=" not in page.url
         assert context.cookies() == []
         page.reload()
         page.wait_for_selector(f"#segment-title >> text=Segment {first['segment_index']}")  # works without it
@@ -174,8 +174,8 @@ def test_a_person_labels_a_run_by_keyboard(tmp_path: pathlib.Path, chromium: Any
         names = ["push left", "push right"]
         assert page.locator("#filmstrip .card .agent").first.text_content() == f"agent: {names[first['actions'][0]]}"
         options = page.locator("#filmstrip .card select").first.locator("option").all_text_contents()
-        agent, other = first["actions"][0], 1 - first["actions"][0]
-        assert options == [f"[keep] {names[agent]}", f"{other}: {names[other]}"]
+        other = 1 - first["actions"][0]
+        assert options == ["[keep]", f"{other}: {names[other]}"]  # the agent's action is named on the line above
 
         # Layout at 1024x700: Submit in view; the help opens over the page without squeezing the segment.
         assert _submit_fully_visible(page, SMALL)
@@ -290,10 +290,11 @@ def test_a_standalone_server_for_a_run_that_is_not_running_says_so(tmp_path: pat
     batch.save(tmp_path / "pending")
     store = LabelStore(tmp_path / "labels.sqlite", run_id="killed")
     state = LabelingState(store, pending_dir=tmp_path / "pending")
-    server = BackgroundServer(create_app(state, "tok"), port=0).start()
+    app = create_app(state, "tok")
+    server = BackgroundServer(app, port=0).start()
     try:
         page = chromium.new_page(viewport=SMALL)
-        page.goto(url_of("127.0.0.1", server.port, "tok"))
+        page.goto(url_of("127.0.0.1", server.port, app.state.codes.issue()))
         page.wait_for_selector("#filmstrip .card img")
         # Shown above the segment, not in a hidden panel; and no "0 s left" for a deadline that has passed.
         page.wait_for_selector(f"#banner.warning >> text=The run that asked for these segments (pid {pid}) is not running")

@@ -35,15 +35,16 @@
   if (location.search) history.replaceState(null, "", location.pathname);  // out of the address bar and the history
   let token = sessionStorage.getItem(TOKEN_KEY) || "";
 
-  // The code, exchanged once for the token; a tab that has a token already (a reload) keeps it.
+  // The code, exchanged for the token (and so made dead) whenever the URL brings one; a tab that has a token already
+  // (a reload) keeps it when the code is refused.
   async function exchange() {
-    if (!code || token) return;
+    if (!code) return;
     try {
       const response = await fetch("/api/session", {
         method: "POST", headers: { [CODE_HEADER]: code }, credentials: "omit", cache: "no-store",
       });
       if (!response.ok) {
-        refuse(await errorText(response));
+        if (!token) refuse(await errorText(response));
         return;
       }
       token = (await response.json()).token;
@@ -367,7 +368,7 @@
       // The agent's own action is [keep]: choosing it changes nothing, so it is not offered as a correction.
       const keep = document.createElement("option");
       keep.value = "keep";
-      keep.textContent = `[keep] ${actionName(q.actions[step])}`;
+      keep.textContent = "[keep]";  // the agent's action, named in full on the line above
       select.append(keep);
       for (let action = 0; action < b.n_actions; action++) {
         if (action === q.actions[step]) continue;
@@ -380,7 +381,9 @@
         setChoice(step, select.value === "keep" ? null : Number(select.value));
         select.blur();
       });
-      li.append(stepText, agent, select);
+      const fix = document.createElement("span");
+      fix.className = "fix";  // the correction's name in full, wrapped: a narrow drop-down would cut it
+      li.append(stepText, agent, select, fix);
       cards.push(li);
     }
     $("filmstrip").replaceChildren(...cards);
@@ -459,6 +462,7 @@
         const select = li.querySelector("select");
         select.value = chosen === null ? "keep" : String(chosen);
         select.disabled = !canAnswer(q);
+        li.querySelector(".fix").textContent = chosen === null ? "" : `→ ${actionName(chosen)}`;
       }
       li.classList.toggle("corrected", chosen !== null && (given !== null || d.mode !== "no"));
       li.classList.toggle("current", step === ui.frame);
