@@ -83,10 +83,13 @@ def test_a_labeling_session_leaves_no_usable_token_in_the_browser_profile(tmp_pa
     urls = [row[0] for row in connection.execute("SELECT url FROM urls")]
     connection.close()
     assert any(f":{server.port}/" in visited for visited in urls)  # the visit is there: we looked in the right place
-    found = [path for path in profile.rglob("*") if path.is_file() and TOKEN.encode() in path.read_bytes()]
-    places = {path.relative_to(profile).parts[1] if len(path.relative_to(profile).parts) > 1 else path.name for path in found}
-    assert not places & {"History", "Sessions", "Current Session", "Last Session", "Preferences"}, found
-    assert not any("Sessions" in path.parts or path.name.startswith("History") for path in found), found
+    assert any(code in visited for visited in urls)  # the link is in the history: with its dead code
+    # The token, as UTF-8 or as the UTF-16 that Chromium's storage uses: in neither History nor the saved session.
+    # (Chromium keeps the tab's sessionStorage, and so the token, under "Session Storage"; docs/web_labeling.md.)
+    encodings = (TOKEN.encode(), TOKEN.encode("utf-16-le"))
+    found = [p for p in profile.rglob("*") if p.is_file() and any(e in p.read_bytes() for e in encodings)]
+    assert not any("Sessions" in path.parts or path.name.startswith(("History", "Current", "Last")) for path in found)
+    assert not any(path.name in ("Preferences", "Cookies", "Visited Links") for path in found), found
 
 
 def test_a_tab_without_a_token_shows_only_the_refusal(tmp_path: pathlib.Path, chromium: Any) -> None:
