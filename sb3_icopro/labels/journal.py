@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import json
+import mmap
 import os
 import pathlib
 import struct
@@ -165,7 +166,15 @@ def scan(path: str | pathlib.Path) -> Scan:
 
     :raises FileNotFoundError: when there is no journal
     """
-    data = pathlib.Path(path).read_bytes()
+    with open(path, "rb") as file:
+        size = os.fstat(file.fileno()).st_size
+        if size == 0:
+            return Scan((), None, (), 0, 0)
+        with mmap.mmap(file.fileno(), size, access=mmap.ACCESS_READ) as data:  # a journal of images can be large
+            return _scan(data)
+
+
+def _scan(data: mmap.mmap) -> Scan:
     held = None
     if len(data) >= HEADER_SIZE:
         magic, count, crc = _HEADER.unpack_from(data)
@@ -173,7 +182,7 @@ def scan(path: str | pathlib.Path) -> Scan:
             held = count
     records: list[tuple[int, AnswerRows]] = []
     damaged: list[int] = []
-    offset = end = HEADER_SIZE if data.startswith(MAGIC) else 0
+    offset = end = HEADER_SIZE if data[: len(MAGIC)] == MAGIC else 0
     while offset < len(data):
         rows = _record_at(data, offset)
         if rows is None:
@@ -189,7 +198,7 @@ def scan(path: str | pathlib.Path) -> Scan:
     return Scan(tuple(records), held, tuple(damaged), end, len(data))
 
 
-def _record_at(data: bytes, offset: int) -> tuple[tuple[int, AnswerRows], int] | None:
+def _record_at(data: mmap.mmap, offset: int) -> tuple[tuple[int, AnswerRows], int] | None:
     """((offset, rows), offset after it) of an intact record at ``offset``, else ``None``."""
     if offset + _RECORD.size > len(data):
         return None
