@@ -200,9 +200,9 @@ def test_a_person_labels_a_run_by_keyboard(tmp_path: pathlib.Path, chromium: Any
         page.wait_for_selector(f"#message.ok >> text=Stored: segment {first['segment_index']}")
         assert page.text_content("#stat-labels") == f"{first['length']} (1 answer)"
         assert page.text_content("#stat-left") == "1 of 2"
-        page.unroute("**/api/state")
-        for route in held:
+        for route in held:  # before unroute, which would let them through itself (a slow machine holds some)
             route.continue_()
+        page.unroute("**/api/state")
 
         # Second segment: frame 2. The agent's own action changes nothing; the other one corrects.
         page.wait_for_selector(f"#segment-title >> text=Segment {second['segment_index']}")

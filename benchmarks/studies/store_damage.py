@@ -6,7 +6,7 @@
 For each store size: ``--answers`` answers (batches of 4: a correction, "all good", a skip, two corrections; 20
 steps of 100 float32 each, the store of the issue's measurements) are recorded, timing :meth:`LabelStore.record`
 per answer with the answer journal and without it (its append and lock made no-ops: the store as it was before).
-Then, at every 4 KiB boundary:
+Then, at every 4 KiB boundary (every ``--stride``-th one):
 
 - ``journal_cut``: the database is lost and the journal cut there. Every answer whose record lies wholly before the
   cut must come back byte for byte (rows, observations, times, labelers), and copied + dropped = answers held.
@@ -126,14 +126,14 @@ def salvaged(folder: pathlib.Path, database: bytes | None, journal: bytes | None
     return report, contents(folder / "salvaged.sqlite")
 
 
-def sweeps(path: pathlib.Path, folder: pathlib.Path, n_answers: int) -> dict[str, Any]:
+def sweeps(path: pathlib.Path, folder: pathlib.Path, n_answers: int, stride: int = 1) -> dict[str, Any]:
     original = contents(path)
     data, journal = path.read_bytes(), journal_path(path).read_bytes()
     found = scan(journal_path(path))
     ends = [offset for offset, _ in found.records[1:]] + [found.end]
     keys = [rows.key for _, rows in found.records]
     journal_cut = {"cuts": 0, "exact": 0, "accounted": 0, "recovered": []}
-    for cut in range(PAGE, len(journal) + PAGE, PAGE):
+    for cut in range(PAGE, len(journal) + PAGE, stride * PAGE):
         before = {key for key, end in zip(keys, ends, strict=True) if end <= cut}
         report, got = salvaged(folder, None, journal[:cut])
         journal_cut["cuts"] += 1
@@ -142,7 +142,7 @@ def sweeps(path: pathlib.Path, folder: pathlib.Path, n_answers: int) -> dict[str
         journal_cut["recovered"].append(len(got))
     database_cut = {"cuts": 0, "all_recovered": 0, "accounted": 0}
     alone: list[int] = []
-    for cut in range(0, len(data), PAGE):
+    for cut in range(0, len(data), stride * PAGE):
         report, got = salvaged(folder, data[:cut], journal)
         database_cut["cuts"] += 1
         database_cut["all_recovered"] += got == original
@@ -209,7 +209,7 @@ def flips(path: pathlib.Path, folder: pathlib.Path, per_table: int | None, seed:
     return result
 
 
-def measure(n_answers: int, flip_rows: int | None) -> dict[str, Any]:
+def measure(n_answers: int, flip_rows: int | None, stride: int = 1) -> dict[str, Any]:
     # Writes are timed on the default temporary folder's disk (fsync costs there), the sweeps run in memory.
     with (
         tempfile.TemporaryDirectory(prefix="store-write-") as disk,
@@ -228,9 +228,10 @@ def measure(n_answers: int, flip_rows: int | None) -> dict[str, Any]:
             shutil.copyfile(source, folder / source.name)
         result = {
             "answers": n_answers,
+            "stride_pages": stride,
             "record_seconds_per_answer": {"without_journal": before, "with_journal": after},
             "open_seconds": opening,
-            **sweeps(path, work, n_answers),
+            **sweeps(path, work, n_answers, stride),
             "flipped_byte": flips(path, work, None if n_answers <= 60 else flip_rows),
         }
     return result
@@ -245,9 +246,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--answers", type=int, nargs="+", default=[60, 1000])
     parser.add_argument("--flip-rows", type=int, default=200, help="rows per table flipped in the larger stores")
+    parser.add_argument("--stride", type=int, default=1, help="cut at every STRIDE-th 4 KiB boundary (1: every one)")
     parser.add_argument("--out", type=pathlib.Path, default=None)
     args = parser.parse_args(argv)
-    results = {"commit": commit_hash(), "stores": [measure(n, args.flip_rows) for n in args.answers]}
+    results = {"commit": commit_hash(), "stores": [measure(n, args.flip_rows, args.stride) for n in args.answers]}
     text = json.dumps(results, indent=2)
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)

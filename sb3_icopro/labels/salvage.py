@@ -1,13 +1,18 @@
-"""Salvaging a label store: every answer whose rows are intact, read page by page, copied into a new store.
+"""Salvaging a label store: every answer whose rows are intact, in its pages or in its journal, copied into a new store.
 
 A truncated file (a full disk, a copy cut short) is one SQLite refuses to read ("database disk image is
 malformed") as soon as its b-tree points past the end. The rows themselves are still on the pages that remain:
-:class:`~sb3_icopro.labels.pages.SQLitePages` reads every table-leaf cell of every whole page, whatever tree
-led to it. A row is recognised by its shape (the columns of ``answers``, ``labels`` or ``observations``, as
-:func:`~sb3_icopro.labels.rows.row_forms` reads them from the schema) and trusted only when its CRC32 holds. An
-answer is copied only whole: its row, one label per expected step, and every observation of each label.
+:class:`~sb3_icopro.labels.pages.SQLitePages` reads every table-leaf cell of every whole page, whatever tree led
+to it (at SQLite's default page size where the header is damaged). A row is recognised by its shape (the columns of
+``answers``, ``labels`` or ``observations``, as :func:`~sb3_icopro.labels.rows.row_forms` reads them from the
+schema) and trusted only when its CRC32 holds. The answer journal beside the file
+(:mod:`sb3_icopro.labels.journal`) holds the same rows again, in the order they were committed, so any prefix of it
+gives back every answer before the cut. An answer is copied only whole: its row, one label per expected step, and
+every observation of each label, from either source; its run, labeler and time are kept.
 
-The answers are written by the store that :meth:`~sb3_icopro.labels.store.LabelStore.salvage` opens on the new file.
+The report accounts for every answer the store held (the count the journal's header keeps): copied + dropped =
+held. The answers are written by the store that :meth:`~sb3_icopro.labels.store.LabelStore.salvage` opens on the
+new file.
 """
 
 from __future__ import annotations
